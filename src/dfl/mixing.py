@@ -1,0 +1,69 @@
+"""Consensus matrices: how much of each neighbour a silo mixes in per round.
+
+Index convention (used everywhere in dfl): ``A[i, j]`` is the weight silo i
+gives to the parameters it receives from silo j, so ``A[i, j] > 0`` needs the
+overlay edge ``j -> i`` (j is an in-neighbour of i) or ``j == i``. With the
+silos' parameters as the rows of ``X``, one averaging step is ``X <- A @ X``;
+rows of ``A`` sum to 1.
+
+* ``ring``: half self, half predecessor.
+* symmetric overlays (``mst``, ``mbst``, ``star``, ``complete``):
+  Metropolis-Hastings, ``A[i, j] = 1 / (1 + max(deg i, deg j))``, which is
+  symmetric and so doubly stochastic; on the complete graph it is ``1/N``.
+* any other digraph: uniform over in-neighbours and self.
+"""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+
+TOLERANCE = 1e-12
+
+
+def is_symmetric(overlay: nx.DiGraph) -> bool:
+    return all(overlay.has_edge(v, u) for u, v in overlay.edges)
+
+
+def consensus_matrix(overlay: nx.DiGraph) -> np.ndarray:
+    """The consensus matrix of an overlay (see the module docstring)."""
+    n = overlay.number_of_nodes()
+    a = np.zeros((n, n))
+    if overlay.graph.get("design") == "ring":
+        for j, i in overlay.edges:
+            a[i, j] = 0.5
+        np.fill_diagonal(a, 0.5)
+    elif is_symmetric(overlay):
+        deg = np.array([overlay.in_degree(i) for i in range(n)])
+        for j, i in overlay.edges:
+            a[i, j] = 1.0 / (1 + max(deg[i], deg[j]))
+        np.fill_diagonal(a, 1.0 - a.sum(axis=1))
+    else:
+        for i in range(n):
+            preds = list(overlay.predecessors(i))
+            a[i, preds + [i]] = 1.0 / (len(preds) + 1)
+    validate(a, overlay)
+    return a
+
+
+def validate(a: np.ndarray, overlay: nx.DiGraph) -> None:
+    """Check a consensus matrix against its overlay; raise ``ValueError`` if it fails.
+
+    Non-negative; rows sum to 1; support inside in-neighbours plus self;
+    columns sum to 1 as well when the overlay is symmetric.
+    """
+    n = overlay.number_of_nodes()
+    if a.shape != (n, n):
+        raise ValueError(f"consensus matrix is {a.shape}, overlay has {n} silos")
+    if (a < -TOLERANCE).any():
+        i, j = np.argwhere(a < -TOLERANCE)[0]
+        raise ValueError(f"consensus weight A[{i}, {j}] = {a[i, j]} is negative")
+    rows = a.sum(axis=1)
+    if not np.allclose(rows, 1.0, atol=1e-9):
+        i = int(np.argmax(np.abs(rows - 1)))
+        raise ValueError(f"row {i} of the consensus matrix sums to {rows[i]}, not 1")
+    for i, j in np.argwhere(a > TOLERANCE):
+        if i != j and not overlay.has_edge(j, i):
+            raise ValueError(f"A[{i}, {j}] > 0 but silo {j} is not an in-neighbour of silo {i}")
+    if is_symmetric(overlay) and not np.allclose(a.sum(axis=0), 1.0, atol=1e-9):
+        raise ValueError("overlay is symmetric but its consensus matrix is not doubly stochastic")
