@@ -1,0 +1,1 @@
+"""Micro-benchmarks of the project's pieces (inference latency, ...), run as modules."""
