@@ -1,0 +1,51 @@
+"""Batch-time tensor transforms: uint8 to float, and optional augmentation.
+
+Frames stay ``uint8`` in memory (four times smaller than float32); a batch is
+converted just before the forward pass. Augmentation is off by default, so a
+run reproduces the paper's setting unless it asks for more.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def to_float(images_uint8: torch.Tensor) -> torch.Tensor:
+    """Scale a ``uint8`` image batch to ``float32`` in [0, 1]."""
+    assert images_uint8.dtype == torch.uint8, images_uint8.dtype
+    return images_uint8.to(torch.float32).div_(255.0)
+
+
+def augment(
+    images_float: torch.Tensor,
+    angles: torch.Tensor,
+    generator: torch.Generator,
+    *,
+    flip: bool = False,
+    brightness: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Randomly mirror and re-light a float batch ``(N, C, H, W)``; inputs are not modified.
+
+    Args:
+        images_float: batch in [0, 1].
+        angles: steering angles ``(N,)``; a mirrored frame's angle is negated,
+            since a left curve seen in a mirror is a right curve.
+        generator: the only source of randomness, so runs are reproducible.
+        flip: mirror each frame left-right with probability 1/2.
+        brightness: scale each frame by a factor drawn uniformly from
+            ``[1 - brightness, 1 + brightness]``, then clip to [0, 1].
+
+    Returns:
+        ``(images, angles)``, new tensors.
+    """
+    images = images_float.clone()
+    angles = angles.clone()
+    num = images.shape[0]
+    if flip:
+        mirror = torch.rand(num, generator=generator, device=images.device) < 0.5
+        images = torch.where(mirror[:, None, None, None], images.flip(-1), images)
+        angles = torch.where(mirror, -angles, angles)
+    if brightness > 0.0:
+        factor = 1.0 + (torch.rand(num, generator=generator, device=images.device) * 2.0 - 1.0) * brightness
+        images.mul_(factor[:, None, None, None].to(images.dtype)).clamp_(0.0, 1.0)
+    return images, angles
