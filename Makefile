@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test demo overlays gaia nws clean
+.PHONY: setup test test-fast demo gaia nws overlays bench-links clean
 
 setup: $(STAMP)
 
@@ -15,14 +15,33 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test,plot]'
 	touch $(STAMP)
 
+## the whole suite, multi-process runs included (what CI runs)
 test: setup
 	$(PY) -m pytest -q
 
-overlays: setup
-	$(PY) -m dfl.overlay --topology gaia
-	$(PY) -m dfl.overlay --topology nws
+## unit tests only: no torchrun runs
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
 
-demo: overlays
+## 11 silos on gaia, 64x64 synthetic frames, a few minutes on 2 cores
+demo: setup
+	$(PY) -m dfl.cli run launch/demo.yaml
+
+## the paper's settings at full size (for machines with cores to spare)
+gaia: setup
+	$(PY) -m dfl.cli run launch/gaia.yaml
+
+nws: setup
+	$(PY) -m dfl.cli run launch/nws.yaml
+
+## overlay designs and cycle times for gaia and nws
+overlays: setup
+	$(PY) -m dfl.overlay --topology gaia --model fadnet
+	$(PY) -m dfl.overlay --topology nws --model fadnet
+
+## measured time per round against the Karp cycle time
+bench-links: setup
+	$(PY) -m dfl.bench.links --topology gaia --designs ring,mst,star --rounds 40 --out bench/links-gaia.json
 
 clean:
 	rm -rf .venv .pytest_cache .hypothesis

@@ -15,6 +15,8 @@ rows of ``A`` sum to 1.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import networkx as nx
 import numpy as np
 
@@ -67,3 +69,40 @@ def validate(a: np.ndarray, overlay: nx.DiGraph) -> None:
             raise ValueError(f"A[{i}, {j}] > 0 but silo {j} is not an in-neighbour of silo {i}")
     if is_symmetric(overlay) and not np.allclose(a.sum(axis=0), 1.0, atol=1e-9):
         raise ValueError("overlay is symmetric but its consensus matrix is not doubly stochastic")
+
+
+@dataclass(frozen=True)
+class OverlayView:
+    """One silo's share of the overlay: whom it hears, with what weight, whom it tells.
+
+    Attributes:
+        rank: The silo.
+        labels: Every silo's name, for messages.
+        self_weight: ``A[rank, rank]``.
+        in_weights: ``{j: A[rank, j]}`` over the in-neighbours j.
+        out_neighbours: The silos that receive this silo's parameters.
+        transit_ms: ``{j: d_o(j, rank) - s*Tc(j)}``, the latency plus transfer
+            time of j's message, the part the link layer must add.
+    """
+
+    rank: int
+    labels: tuple[str, ...]
+    self_weight: float
+    in_weights: dict[int, float]
+    out_neighbours: tuple[int, ...]
+    transit_ms: dict[int, float]
+
+    @classmethod
+    def for_rank(cls, overlay: nx.DiGraph, a: np.ndarray, rank: int) -> OverlayView:
+        preds = sorted(overlay.predecessors(rank))
+        return cls(
+            rank=rank,
+            labels=tuple(overlay.nodes[i].get("label", str(i)) for i in range(overlay.number_of_nodes())),
+            self_weight=float(a[rank, rank]),
+            in_weights={j: float(a[rank, j]) for j in preds},
+            out_neighbours=tuple(sorted(overlay.successors(rank))),
+            transit_ms={j: overlay.edges[j, rank]["delay"] - overlay.nodes[j]["compute_ms"] for j in preds},
+        )
+
+    def name(self, silo: int) -> str:
+        return f"silo {silo} ({self.labels[silo]})"

@@ -397,11 +397,22 @@ def save(overlays: dict[str, nx.DiGraph], topo: Topology, out: Path) -> list[Pat
     return written
 
 
+def message_bits(model: str, input_size: int, channels: int = 1) -> float:
+    """Bits of one DPASGD message for ``model``: its flat float32 parameters plus header."""
+    from dfl.flat import message_numel
+    from dfl.models import build, count_parameters
+
+    return float(message_numel(count_parameters(build(model, (channels, input_size, input_size)))) * 32)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dfl.overlay", description="Compare overlay designs on a topology.")
     parser.add_argument("--topology", default="gaia", help="built-in name (gaia, nws, geant, exodus, ebone) or a .gml path")
     parser.add_argument("--model-bits", type=float, default=DEFAULT_MODEL_BITS,
                         help=f"message size M in bits (default: DroNet's {DRONET_PARAMETERS:,} float32 parameters)")
+    parser.add_argument("--model", choices=("dronet", "fadnet"),
+                        help="take M from this model's real message (parameters plus header) instead")
+    parser.add_argument("--input-size", type=int, default=200, help="input size for --model (default 200)")
     parser.add_argument("--compute-ms", type=float, default=4.9, help="Tc, ms per local step")
     parser.add_argument("--local-steps", type=int, default=1, help="s, local steps per round")
     parser.add_argument("--access-gbps", type=float, default=10.0, help="access-link capacity, up and down")
@@ -409,6 +420,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print the rows as JSON")
     parser.add_argument("--save", type=Path, help="write each overlay (GML, and PNG with matplotlib) here")
     args = parser.parse_args(argv)
+    if args.model:
+        args.model_bits = message_bits(args.model, args.input_size)
     params = dm.DelayParams(model_bits=args.model_bits, compute_ms=args.compute_ms, local_steps=args.local_steps,
                             access_up_gbps=args.access_gbps, access_dn_gbps=args.access_gbps,
                             core_gbps=args.core_gbps)

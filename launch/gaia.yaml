@@ -1,0 +1,34 @@
+# FADNet trained by DFL on Gaia (11 AWS regions), the paper's main setting, full-size input.
+# Run:  launch/run.sh launch/gaia.yaml   (or: make gaia)
+topology:
+  name: gaia
+  overlay: ring
+links:
+  mode: emulate
+  access_up_gbps: 10.0
+  access_dn_gbps: 10.0
+  core_gbps: 1.0
+  compute_ms: null        # null: measure each silo's CPU time per local step
+model:
+  name: fadnet
+data:
+  format: synth           # or dronet / npz / sim with root pointing at real recordings
+  root: data/synth-200-11
+  input_size: 200
+  channels: 1
+  partition: by_sequence
+  synth_frames: 500
+train:
+  rounds: 3000
+  local_steps: 1
+  batch_size: 32
+  lr: 0.001
+  seed: 0
+eval:
+  every: 100
+checkpoint:
+  every: 100
+comm:
+  timeout_s: 30
+output:
+  dir: runs/gaia

@@ -1,0 +1,127 @@
+"""Emulation fidelity: measured time per round against the overlay's Karp cycle time.
+
+For each overlay design this runs a real federation (torchrun, one process per
+silo, links emulated, compute measured) and compares, after a warm-up:
+
+* the wall clock's time per round with the cycle time predicted from the
+  compute times the silos measured (wall time of their local steps, which on
+  a shared machine includes waiting for a core);
+* the emulated clock's time per round with the cycle time predicted from the
+  silos' measured CPU time per local step (what the emulated clock charges).
+
+    python -m dfl.bench.links --topology gaia --designs ring,mst,star --rounds 40 --out bench/links.json
+
+Writes a JSON report and prints a markdown table; ratios near 1 mean the link
+layer delays messages as the ``d_o`` model says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from dfl import delay, overlay, topology
+from dfl.errors import run_cli
+from dfl.runlog import read_jsonl
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def run_federation(topo_name: str, design: str, rounds: int, data_root: Path, run_dir: Path, input_size: int,
+                   model: str, frames: int) -> None:
+    n = topology.load(topo_name).num_silos
+    sets = {"topology.name": topo_name, "topology.overlay": design, "links.mode": "emulate",
+            "links.compute_ms": "null", "model.name": model, "data.root": str(data_root),
+            "data.input_size": input_size, "data.synth_frames": frames, "data.synth_test_frames": 64,
+            "train.rounds": rounds, "eval.every": rounds, "eval.max_frames": 64, "checkpoint.every": 0,
+            "output.dir": str(run_dir), "output.log_every": 0}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m",
+           "dfl.silo", "--config", str(REPO / "launch" / "demo.yaml")]
+    for k, v in sets.items():
+        cmd += ["--set", f"{k}={v}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    if proc.returncode != 0:
+        lines = [line for line in proc.stderr.splitlines() if "error" in line.lower()]
+        raise RuntimeError(f"{design}: federation failed: {' | '.join(lines[:3]) or proc.stderr[-500:]}")
+
+
+def per_round(values: np.ndarray, warmup: int) -> float:
+    """Seconds per round: least-squares slope of a clock over the rounds after the warm-up."""
+    x = np.arange(len(values))[warmup:]
+    return float(np.polyfit(x, values[warmup:], 1)[0])
+
+
+def analyse(run_dir: Path, topo_name: str, design: str, warmup: int, model: str, input_size: int) -> dict:
+    topo = topology.load(topo_name)
+    rows = [read_jsonl(run_dir / "silos" / f"silo_{r:02d}.jsonl") for r in range(topo.num_silos)]
+    wall = np.array([[x["wall_s"] for x in silo] for silo in rows])
+    emulated = np.array([[x["emulated_s"] for x in silo] for silo in rows])
+    compute_wall_ms = np.array([np.mean([x["compute_wall_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
+    compute_cpu_ms = np.array([np.mean([x["compute_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
+    bits = overlay.message_bits(model, input_size)
+
+    def predicted(compute_ms: np.ndarray) -> float:
+        params = delay.DelayParams(model_bits=bits, compute_ms=tuple(compute_ms.tolist()))
+        return overlay.round_ms(overlay.build(design, topo, params))
+
+    # the overlay is chosen with compute 0, as the silos do when they measure it
+    wall_ms = np.mean([per_round(w, warmup) for w in wall]) * 1e3
+    emu_ms = np.mean([per_round(e, warmup) for e in emulated]) * 1e3
+    pred_wall, pred_emu = predicted(compute_wall_ms), predicted(compute_cpu_ms)
+    return {"topology": topo_name, "design": design, "rounds": len(wall[0]), "warmup": warmup,
+            "compute_wall_ms": float(compute_wall_ms.mean()), "compute_cpu_ms": float(compute_cpu_ms.mean()),
+            "wall_ms_per_round": wall_ms, "predicted_wall_ms": pred_wall, "wall_ratio": wall_ms / pred_wall,
+            "emulated_ms_per_round": emu_ms, "predicted_emulated_ms": pred_emu, "emulated_ratio": emu_ms / pred_emu}
+
+
+def format_rows(rows: list[dict]) -> str:
+    lines = ["| topology | design | compute wall / CPU (ms) | wall ms/round | predicted | ratio "
+             "| emulated ms/round | predicted | ratio |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['topology']} | {r['design']} | {r['compute_wall_ms']:.1f} / {r['compute_cpu_ms']:.1f} | "
+                     f"{r['wall_ms_per_round']:.1f} | {r['predicted_wall_ms']:.1f} | {r['wall_ratio']:.3f} | "
+                     f"{r['emulated_ms_per_round']:.1f} | {r['predicted_emulated_ms']:.1f} | "
+                     f"{r['emulated_ratio']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dfl.bench.links", description=__doc__.splitlines()[0])
+    parser.add_argument("--topology", default="gaia")
+    parser.add_argument("--designs", default="ring")
+    parser.add_argument("--rounds", type=int, default=40)
+    parser.add_argument("--warmup", type=int, default=10)
+    parser.add_argument("--input-size", type=int, default=32)
+    parser.add_argument("--model", default="dronet")
+    parser.add_argument("--frames", type=int, default=64, help="synthetic frames per silo")
+    parser.add_argument("--data", type=Path, help="synthetic data folder (generated if missing)")
+    parser.add_argument("--out", type=Path, help="write the rows as JSON here")
+    args = parser.parse_args(argv)
+    n = topology.load(args.topology).num_silos
+    data = args.data or Path(tempfile.gettempdir()) / f"dfl-bench-synth-{args.input_size}-{n}-{args.frames}"
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for design in args.designs.split(","):
+            run_dir = Path(tmp) / design
+            run_federation(args.topology, design, args.rounds, data, run_dir, args.input_size, args.model,
+                           args.frames)
+            rows.append(analyse(run_dir, args.topology, design, args.warmup, args.model, args.input_size))
+            print(format_rows(rows[-1:]).splitlines()[-1], flush=True)
+    print(f"\n{os.cpu_count()} cores; {args.topology}, {args.model} at {args.input_size}x{args.input_size}, "
+          f"{args.rounds} rounds, first {args.warmup} skipped\n")
+    print(format_rows(rows))
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

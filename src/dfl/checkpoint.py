@@ -1,0 +1,86 @@
+"""Per-silo checkpoints and finding the last round every silo completed.
+
+Layout: ``RUN/checkpoints/silo_03/round_000020.pt``, one file per silo and
+round, written atomically (temp file, then rename) and read with
+``torch.load(weights_only=True)``, so a crafted file cannot run code. Each
+records the model, parameter count, topology, overlay and round; a file that
+does not match the run is refused. A round counts as complete only when every
+silo's file for it loads; a truncated newest file makes resume fall back to the
+previous complete round, and say so.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from pathlib import Path
+
+import torch
+
+from dfl.errors import DflError
+from dfl.models import read_checkpoint, write_atomically
+
+log = logging.getLogger(__name__)
+
+IDENTITY_KEYS = ("model", "num_parameters", "topology", "overlay", "num_silos")
+_ROUND = re.compile(r"round_(\d+)\.pt$")
+
+
+def silo_dir(run_dir: str | os.PathLike, rank: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"silo_{rank:02d}"
+
+
+def path_for(run_dir: str | os.PathLike, rank: int, round: int) -> Path:
+    return silo_dir(run_dir, rank) / f"round_{round:06d}.pt"
+
+
+def save(run_dir: str | os.PathLike, rank: int, round: int, identity: dict, state: dict, *, keep: int) -> Path:
+    """Write silo ``rank``'s checkpoint after ``round`` and prune older ones beyond ``keep``."""
+    path = path_for(run_dir, rank, round)
+    write_atomically(path, lambda tmp: torch.save({**identity, "round": round, "rank": rank, **state}, tmp))
+    for old in rounds_on_disk(run_dir, rank)[:-keep]:
+        path_for(run_dir, rank, old).unlink(missing_ok=True)
+    return path
+
+
+def rounds_on_disk(run_dir: str | os.PathLike, rank: int) -> list[int]:
+    folder = silo_dir(run_dir, rank)
+    if not folder.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in folder.iterdir() if (m := _ROUND.search(p.name)))
+
+
+def load(path: str | os.PathLike, identity: dict) -> dict:
+    """Read one silo checkpoint and check it belongs to this run."""
+    data = read_checkpoint(path)
+    for key in IDENTITY_KEYS:
+        if data.get(key) != identity[key]:
+            raise DflError(f"checkpoint {path} is for {key} {data.get(key)!r}, this run has {identity[key]!r}")
+    return data
+
+
+def last_complete_round(run_dir: str | os.PathLike, identity: dict) -> int | None:
+    """The newest round for which every silo's checkpoint exists and loads.
+
+    Raises:
+        DflError: if a checkpoint belongs to another model, topology or overlay.
+    """
+    n = identity["num_silos"]
+    candidates = set(rounds_on_disk(run_dir, 0))
+    for rank in range(1, n):
+        candidates &= set(rounds_on_disk(run_dir, rank))
+    newest_any = max((r for rank in range(n) for r in rounds_on_disk(run_dir, rank)), default=None)
+    for round in sorted(candidates, reverse=True):
+        try:
+            for rank in range(n):
+                load(path_for(run_dir, rank, round), identity)
+        except DflError as exc:
+            if "is for" in str(exc):
+                raise
+            log.warning("round %d is not complete on disk (%s); trying an earlier one", round, exc)
+            continue
+        if newest_any is not None and newest_any > round:
+            log.warning("resuming from round %d; newer checkpoints (up to round %d) are incomplete", round, newest_any)
+        return round
+    return None

@@ -1,0 +1,182 @@
+"""Point-to-point exchange of flat parameter messages with in- and out-neighbours.
+
+The training loop sees one call, :meth:`Mixer.mix_`; this module is the only
+one that touches ``torch.distributed`` send/recv.
+
+Order of operations, chosen so no overlay can deadlock and a fast sender is
+never held up by a slow receiver:
+
+1. the receives for round r are posted as soon as round r-1's have arrived
+   (two buffer sets per in-neighbour, alternating); gloo's I/O thread fills a
+   posted receive without anyone waiting on it;
+2. in round r a silo posts its sends, then waits on its receives, then on its
+   sends. A send waits only for a receive its peer posted a round earlier, and
+   that depends only on round r-1 messages, so by induction on r nothing
+   waits in a cycle.
+
+At most one receive and one send are outstanding per ordered pair, the shape
+gloo handles reliably. Each wait has a deadline; a silent or dead neighbour
+becomes a :class:`PeerFailure` that names it and the round.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import time
+from dataclasses import dataclass
+from datetime import timedelta
+
+import torch
+import torch.distributed as dist
+
+from dfl.flat import FlatMessage
+from dfl.links import LinkLayer
+from dfl.mixing import OverlayView
+
+log = logging.getLogger(__name__)
+
+
+class PeerFailure(RuntimeError):
+    """A neighbour went silent, died, or kept sending unusable messages."""
+
+
+def gloo_reason(exc: BaseException) -> str:
+    """The useful part of a gloo error: no source location, no boilerplate advice."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    text = re.sub(r"\[[^\]]*\.(cc|cpp|h):\d+\]\s*", "", text)
+    return text.split(". This is typically")[0].strip()
+
+
+def wait_for(work: dist.Work, deadline: float, *, me: str, peer: str, round: int, what: str,
+             timeout_s: float) -> None:
+    """Wait for one send or receive until ``deadline``; failures name the peer and round."""
+    remaining = max(0.001, deadline - time.monotonic())
+    try:
+        work.wait(timeout=timedelta(seconds=remaining))
+    except RuntimeError as exc:
+        reason = gloo_reason(exc)
+        if "timed out" in reason.lower() or "timeout" in reason.lower():
+            raise PeerFailure(f"{me}: {what} {peer} in round {round} within {timeout_s:g} s "
+                              "(the peer is silent)") from exc
+        raise PeerFailure(f"{me}: lost {peer} in round {round} ({reason})") from exc
+
+
+def problem_with(msg: FlatMessage, sender: int, round: int) -> str | None:
+    """Why a received message must not be used, or None if it is fine."""
+    head = msg.read_header()
+    if int(head["round"]) != round or int(head["sender"]) != sender:
+        return f"is for round {head['round']:.0f} from rank {head['sender']:.0f}"
+    if not torch.isfinite(msg.params).all():
+        return "holds non-finite values"
+    if not math.isfinite(head["virtual_s"]) or msg.checksum() != int(head["crc32"]):
+        return "fails its checksum"
+    return None
+
+
+@dataclass
+class MixStats:
+    """What one round of mixing cost and what it received."""
+
+    wait_s: float = 0.0  # blocked on neighbours (gloo) plus link emulation
+    link_s: float = 0.0  # of which: sleeping out emulated transit
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    rejected: int = 0  # messages not mixed in (wrong round, bad checksum, non-finite)
+
+
+class Mixer:
+    """DPASGD's averaging step for one silo: ``theta_i <- sum_j A[i][j] theta_j``.
+
+    Args:
+        view: This silo's overlay view (weights and neighbours).
+        message: The flat buffer whose parameter part is the model.
+        links: The link layer (delays and clocks).
+        timeout_s: Deadline for any one neighbour's message.
+        max_bad_messages: Consecutive unusable messages from one peer before giving up.
+    """
+
+    def __init__(self, view: OverlayView, message: FlatMessage, links: LinkLayer, *, timeout_s: float = 30.0,
+                 max_bad_messages: int = 3) -> None:
+        self.view = view
+        self.message = message
+        self.links = links
+        self.timeout_s = timeout_s
+        self.max_bad_messages = max_bad_messages
+        n = message.num_params
+        self._inbox = [{j: FlatMessage(n) for j in view.in_weights} for _ in range(2)]
+        self._pending: dict[int, dist.Work] = {}
+        self._pending_round: int | None = None
+        self._bad_streak = {j: 0 for j in view.in_weights}
+        self.rejected_total = 0
+
+    def _post_receives(self, round: int) -> None:
+        box = self._inbox[round % 2]
+        self._pending = {j: dist.irecv(box[j].buffer, src=j) for j in sorted(box)}
+        self._pending_round = round
+
+    def mix_(self, round: int, *, last: bool = False) -> MixStats:
+        """Send this silo's parameters, receive its in-neighbours', and average in place.
+
+        Args:
+            round: The round being completed (0-based); messages carry it.
+            last: No receives are posted for a next round.
+        """
+        stats = MixStats()
+        view, msg = self.view, self.message
+        if self._pending_round != round:
+            self._post_receives(round)
+        virtual_s, wall_s = self.links.send_stamp()
+        msg.seal(round=round, sender=view.rank, virtual_s=virtual_s, wall_s=wall_s)
+        t0 = time.monotonic()
+        sends = {j: dist.isend(msg.buffer, dst=j) for j in view.out_neighbours}
+        deadline = t0 + self.timeout_s
+        me = view.name(view.rank)
+        for j, work in self._pending.items():
+            wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no message from",
+                     timeout_s=self.timeout_s)
+        for j, work in sends.items():
+            wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
+                     timeout_s=self.timeout_s)
+        stats.bytes_sent = msg.nbytes * len(sends)
+        stats.bytes_received = msg.nbytes * len(self._pending)
+
+        box = self._inbox[round % 2]
+        if not last:
+            self._post_receives(round + 1)  # into the other buffer set
+
+        accepted: dict[int, float] = {}
+        stamps: dict[int, tuple[float, float]] = {}
+        for j, weight in view.in_weights.items():
+            problem = problem_with(box[j], j, round)
+            if problem is None:
+                self._bad_streak[j] = 0
+                accepted[j] = weight
+                head = box[j].read_header()
+                stamps[j] = (head["virtual_s"], head["wall_s"])
+                continue
+            stats.rejected += 1
+            self._bad_streak[j] += 1
+            log.warning("%s: message from %s in round %d %s; keeping own weight for it",
+                        view.name(view.rank), view.name(j), round, problem)
+            if self._bad_streak[j] >= self.max_bad_messages:
+                raise PeerFailure(f"{view.name(view.rank)}: {self._bad_streak[j]} bad messages in a row "
+                                  f"from {view.name(j)} (last in round {round}: {problem})")
+        self.rejected_total += stats.rejected
+
+        stats.link_s = self.links.deliver(stamps)
+        stats.wait_s = time.monotonic() - t0
+
+        # A rejected neighbour's weight stays with this silo, so rows still sum to 1.
+        own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
+        with torch.no_grad():
+            msg.params.mul_(own)
+            for j, weight in accepted.items():
+                msg.params.add_(box[j].params, alpha=weight)
+        return stats
+
+    def close(self) -> None:
+        """Drop receives posted for a round that will not come (used on shutdown)."""
+        self._pending = {}
+        self._pending_round = None

@@ -1,0 +1,286 @@
+"""Run configuration: frozen dataclasses loaded from YAML, with dotted overrides.
+
+    cfg = load_config("launch/gaia.yaml", overrides=["train.rounds=50", "links.mode=none"])
+
+Unknown keys and bad values raise :class:`~dfl.errors.DflError` naming the
+dotted key (``links.core_gbps must be > 0``). :func:`dump` writes the resolved
+config back as YAML, which is what a run directory keeps as ``config.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from dfl.errors import DflError
+
+
+def _positive(key: str, value: float) -> None:
+    if not value > 0:
+        raise DflError(f"{key} must be > 0, got {value}")
+
+
+def _choice(key: str, value, choices: tuple) -> None:
+    if value not in choices:
+        raise DflError(f"{key} must be one of {', '.join(map(str, choices))}, got {value!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TopologyConfig:
+    """Which silos exist and how they are wired."""
+
+    name: str = "gaia"  # built-in name or path to a .gml file
+    overlay: str = "ring"  # ring | mst | mbst | star | complete
+
+    def __post_init__(self) -> None:
+        _choice("topology.overlay", self.overlay, ("ring", "mst", "mbst", "star", "complete"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinksConfig:
+    """The emulated link layer (see ``dfl.delay`` for the model)."""
+
+    mode: str = "emulate"  # emulate: delay messages as d_o says; none: deliver at once
+    access_up_gbps: float = 10.0
+    access_dn_gbps: float = 10.0
+    core_gbps: float = 1.0
+    compute_ms: float | None = None  # Tc per local step; None = measure each silo's CPU time
+
+    def __post_init__(self) -> None:
+        _choice("links.mode", self.mode, ("emulate", "none"))
+        for key in ("access_up_gbps", "access_dn_gbps", "core_gbps"):
+            _positive(f"links.{key}", getattr(self, key))
+        if self.compute_ms is not None and self.compute_ms < 0:
+            raise DflError(f"links.compute_ms must be >= 0 or null, got {self.compute_ms}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    name: str = "fadnet"  # fadnet | dronet
+
+    def __post_init__(self) -> None:
+        _choice("model.name", self.name, ("fadnet", "dronet"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DataConfig:
+    """Where frames come from and how they are split among silos."""
+
+    format: str = "synth"  # synth | dronet | npz | sim
+    root: str = "data/synth"
+    train: str = "training"  # relative to root
+    test: str = "testing"
+    partition: str = "by_sequence"  # by_sequence | iid | dirichlet
+    alpha: float = 0.5  # Dirichlet concentration
+    input_size: int = 200
+    channels: int = 1
+    synth_frames: int = 500  # frames per silo when format is synth and the set is generated
+    synth_test_frames: int = 600
+    synth_seed: int = 0
+
+    def __post_init__(self) -> None:
+        _choice("data.format", self.format, ("synth", "dronet", "npz", "sim"))
+        _choice("data.partition", self.partition, ("by_sequence", "iid", "dirichlet"))
+        _choice("data.channels", self.channels, (1, 3))
+        _positive("data.alpha", self.alpha)
+        if self.input_size < 16:
+            raise DflError(f"data.input_size must be >= 16, got {self.input_size}")
+        for key in ("synth_frames", "synth_test_frames"):
+            _positive(f"data.{key}", getattr(self, key))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    rounds: int = 100
+    local_steps: int = 1
+    batch_size: int = 32
+    lr: float = 1e-3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for key in ("rounds", "local_steps", "batch_size", "lr"):
+            _positive(f"train.{key}", getattr(self, key))
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig:
+    every: int = 10  # evaluate the federated average every k rounds (and after the last)
+    silos: list[int] | None = None  # silos with lambda_i = 1; None = all
+    max_frames: int | None = None  # cap on test frames, for quick runs
+
+    def __post_init__(self) -> None:
+        _positive("eval.every", self.every)
+        if self.silos is not None and not self.silos:
+            raise DflError("eval.silos must list at least one silo, or be null for all")
+        if self.max_frames is not None:
+            _positive("eval.max_frames", self.max_frames)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CheckpointConfig:
+    every: int = 10  # per-silo checkpoint every k rounds; 0 = never
+    keep: int = 2  # complete checkpoints kept per silo
+
+    def __post_init__(self) -> None:
+        if self.every < 0:
+            raise DflError(f"checkpoint.every must be >= 0, got {self.every}")
+        _positive("checkpoint.keep", self.keep)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CommConfig:
+    timeout_s: float = 30.0  # a neighbour silent this long fails the round
+
+    def __post_init__(self) -> None:
+        _positive("comm.timeout_s", self.timeout_s)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SflConfig:
+    """Server-based FL only (``dfl.sfl``)."""
+
+    weighting: str = "uniform"  # uniform | samples: how the server weighs client updates
+
+    def __post_init__(self) -> None:
+        _choice("sfl.weighting", self.weighting, ("uniform", "samples"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class OutputConfig:
+    dir: str = "runs/latest"
+    log_every: int = 0  # per-round status lines on rank 0 (0 = only at evaluations)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    topology: TopologyConfig = field(default_factory=TopologyConfig)
+    links: LinksConfig = field(default_factory=LinksConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    sfl: SflConfig = field(default_factory=SflConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+
+def _check_type(key: str, value, hint):
+    """Coerce YAML scalars to the annotated type; refuse what does not fit."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _check_type(key, value, arg)
+            except DflError as exc:
+                errors.append(exc)
+        raise errors[0]
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise DflError(f"{key} must be a list, got {value!r}")
+        return [_check_type(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise DflError(f"{key} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise DflError(f"{key} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise DflError(f"{key} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise DflError(f"{key} must be a string, got {value!r}")
+        return value
+    raise AssertionError(f"unsupported config type {hint} at {key}")
+
+
+def _build(cls, data: dict, prefix: str):
+    if not isinstance(data, dict):
+        raise DflError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        if key not in names:
+            raise DflError(f"unknown config key '{dotted}'")
+        hint = hints[key]
+        if dataclasses.is_dataclass(hint):
+            kwargs[key] = _build(hint, value or {}, f"{dotted}.")
+        else:
+            kwargs[key] = _check_type(dotted, value, hint)
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # pragma: no cover - every field has a default
+        raise DflError(f"{prefix.rstrip('.') or 'config'}: {exc}") from None
+
+
+def _parse_scalar(text: str):
+    return yaml.safe_load(text) if text.strip() else ""
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Apply ``a.b=value`` overrides (values parsed as YAML) to a nested dict."""
+    for item in overrides:
+        if "=" not in item:
+            raise DflError(f"override '{item}' must look like key.sub=value")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        node = data
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise DflError(f"override '{item}': '{part}' is not a section")
+        node[parts[-1]] = _parse_scalar(text)
+    return data
+
+
+def from_dict(data: dict | None, overrides: list[str] | None = None) -> Config:
+    return _build(Config, apply_overrides(dict(data or {}), overrides or []), "")
+
+
+def load_config(path: str | os.PathLike | None, overrides: list[str] | None = None) -> Config:
+    """Read a YAML config (or start from defaults when ``path`` is None)."""
+    data = {}
+    if path is not None:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise DflError(f"{path}: cannot read config ({exc.strerror})") from None
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as exc:
+            raise DflError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    try:
+        return from_dict(data, overrides)
+    except DflError as exc:
+        raise DflError(f"{path}: {exc}" if path else str(exc)) from None
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def dump(cfg: Config, path: str | os.PathLike) -> None:
+    """Write the resolved config as YAML, atomically."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    os.replace(tmp, path)

@@ -1,0 +1,162 @@
+"""DPASGD, the training rule of every silo: s local steps, then mix with in-neighbours.
+
+At silo i, round after round::
+
+    repeat s times:  theta_i <- theta_i - Adam(grad of the loss on a local minibatch)
+    theta_i <- A[i][i] theta_i + sum_{j in N_in(i)} A[i][j] theta_j
+
+:class:`LocalTrainer` is the first line (one silo's model, optimiser and
+minibatch stream, no communication); :func:`run` is the loop, and the second
+line is ``mixer.mix_``. The same :class:`LocalTrainer` drives the one-process
+simulation in the tests and benchmarks, so both follow identical local steps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from dfl.data import Frames, to_float
+
+log = logging.getLogger(__name__)
+
+
+class MinibatchSampler:
+    """Endless minibatches: a fresh seeded permutation of the silo's frames each epoch."""
+
+    def __init__(self, num_frames: int, batch_size: int, seed: int) -> None:
+        assert num_frames > 0
+        self.num_frames = num_frames
+        self.batch_size = min(batch_size, num_frames)
+        self.generator = torch.Generator().manual_seed(seed)
+        self._order = torch.randperm(num_frames, generator=self.generator)
+        self._pos = 0
+
+    def next(self) -> torch.Tensor:
+        if self._pos + self.batch_size > self.num_frames:
+            self._order = torch.randperm(self.num_frames, generator=self.generator)
+            self._pos = 0
+        idx = self._order[self._pos : self._pos + self.batch_size]
+        self._pos += self.batch_size
+        return idx
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state(), "order": self._order.clone(), "pos": self._pos}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.generator.set_state(state["generator"])
+        self._order = state["order"].clone()
+        self._pos = int(state["pos"])
+
+
+class LocalTrainer:
+    """One silo's local steps: its model, its Adam state, its frames, its randomness.
+
+    Dropout draws from a generator state private to the silo (swapped in around
+    each step), so several trainers in one process reproduce exactly what
+    separate silo processes do.
+
+    Args:
+        model: The silo's model (its parameters may be views of a flat buffer).
+        frames: The silo's training frames.
+        batch_size: Minibatch size.
+        lr: Adam learning rate.
+        seed: Seeds the minibatch order and dropout; give each silo its own.
+    """
+
+    def __init__(self, model: nn.Module, frames: Frames, *, batch_size: int, lr: float, seed: int) -> None:
+        self.model = model
+        self.images = torch.from_numpy(np.ascontiguousarray(frames.images))
+        self.angles = torch.from_numpy(np.ascontiguousarray(frames.angles))
+        self.sampler = MinibatchSampler(len(frames), batch_size, seed)
+        self.optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
+        self.loss_fn = nn.MSELoss()
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + 7_919)
+            self._rng_state = torch.get_rng_state()
+
+    @contextlib.contextmanager
+    def _own_rng(self) -> Iterator[None]:
+        outer = torch.get_rng_state()
+        torch.set_rng_state(self._rng_state)
+        try:
+            yield
+        finally:
+            self._rng_state = torch.get_rng_state()
+            torch.set_rng_state(outer)
+
+    def step(self) -> float:
+        """One minibatch step; returns its loss."""
+        idx = self.sampler.next()
+        x = to_float(self.images[idx])
+        y = self.angles[idx].unsqueeze(1)
+        self.model.train()
+        with self._own_rng():
+            self.optimizer.zero_grad(set_to_none=True)
+            loss = self.loss_fn(self.model(x), y)
+            loss.backward()
+            self.optimizer.step()
+        return float(loss.detach())
+
+    def state_dict(self) -> dict:
+        """Everything besides the parameters needed to continue bit for bit."""
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "sampler": self.sampler.state_dict(),
+            "rng": self._rng_state.clone(),
+            "buffers": {k: v.clone() for k, v in self.model.named_buffers()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.sampler.load_state_dict(state["sampler"])
+        self._rng_state = state["rng"].clone()
+        buffers = dict(self.model.named_buffers())
+        with torch.no_grad():
+            for k, v in state["buffers"].items():
+                buffers[k].copy_(v)
+
+
+@dataclass
+class RoundResult:
+    """What one silo did in one round, as written to its metrics file."""
+
+    round: int
+    loss: float
+    compute_s: float
+    compute_wall_s: float
+    wait_s: float
+    link_s: float
+    bytes_sent: int
+    bytes_received: int
+    rejected: int
+
+
+def run(trainer: LocalTrainer, mixer, links, *, local_steps: int, start_round: int, rounds: int,
+        after_round: Callable[[RoundResult], None]) -> None:
+    """Train rounds ``start_round .. rounds-1`` of DPASGD.
+
+    Args:
+        trainer: The silo's local steps.
+        mixer: Its :class:`dfl.comm.Mixer` (``mix_`` exchanges and averages in place).
+        links: Its :class:`dfl.links.LinkLayer` (clocks).
+        local_steps: s.
+        start_round: First round to run (after a resume, the one after the checkpoint).
+        rounds: Total rounds of the run.
+        after_round: Called after each round (metrics, evaluation, checkpoints).
+    """
+    for r in range(start_round, rounds):
+        links.begin_compute()
+        losses = [trainer.step() for _ in range(local_steps)]
+        compute_s, compute_wall_s = links.end_compute(local_steps)
+
+        stats = mixer.mix_(r, last=r == rounds - 1)
+
+        after_round(RoundResult(r, float(np.mean(losses)), compute_s, compute_wall_s, stats.wait_s, stats.link_s,
+                                stats.bytes_sent, stats.bytes_received, stats.rejected))

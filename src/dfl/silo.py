@@ -1,0 +1,335 @@
+"""One silo of a peer-to-peer federation: the ``torchrun`` entry point.
+
+Every process is one silo; rank r is silo r of the topology. Eleven silos on
+gaia on this machine::
+
+    torchrun --standalone --nproc-per-node 11 -m dfl.silo --config launch/gaia.yaml
+    launch/run.sh launch/gaia.yaml            # the same; reads the silo count from the topology
+    dfl run launch/gaia.yaml --set train.rounds=50
+
+(torchrun refuses the abbreviation ``--nproc``; spell out ``--nproc-per-node``.)
+Two machines, 6 + 5 silos, rendezvous at the first one (gloo has no
+authentication or encryption: use a private network)::
+
+    host-a$ torchrun --nnodes 2 --nproc-per-node 6 --rdzv-backend c10d \\
+                --rdzv-endpoint HOST_A:29400 --rdzv-id gaia1 -m dfl.silo --config launch/gaia.yaml
+    host-b$ torchrun --nnodes 2 --nproc-per-node 5 --rdzv-backend c10d \\
+                --rdzv-endpoint HOST_A:29400 --rdzv-id gaia1 -m dfl.silo --config launch/gaia.yaml
+
+Options: ``--set key=value`` (any config key, repeatable), ``--resume RUN_DIR``
+(continue from the last round every silo checkpointed). Under
+``torchrun --max-restarts N`` a restarted group resumes by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict
+from datetime import timedelta
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from dfl import checkpoint, config, mixing, overlay, topology
+from dfl.comm import Mixer, PeerFailure, gloo_reason
+from dfl.data import Frames, load_frames, partition
+from dfl.delay import DelayParams
+from dfl.dpasgd import LocalTrainer, RoundResult, run
+from dfl.errors import DflError
+from dfl.evaluate import federated_average, score
+from dfl.flat import flatten_into
+from dfl.links import LinkLayer
+from dfl.models import build, count_parameters, save_model
+from dfl.runlog import JsonlSink, setup_logging
+
+log = logging.getLogger("dfl.silo")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m dfl.silo", description="One DPASGD silo (run under torchrun).")
+    parser.add_argument("--config", type=Path, help="YAML run config (see launch/)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, e.g. train.rounds=50 (repeatable)")
+    parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    return parser.parse_args(argv)
+
+
+def resolve_config(args: argparse.Namespace) -> config.Config:
+    if args.resume is not None:
+        saved = args.resume / "config.yaml"
+        if not saved.is_file():
+            raise DflError(f"{saved}: no config.yaml in the run directory to resume")
+        overrides = [f"output.dir={args.resume}", *args.overrides]
+        return config.load_config(saved, overrides)
+    if args.config is None:
+        raise DflError("give --config FILE (or --resume RUN_DIR)")
+    return config.load_config(args.config, args.overrides)
+
+
+def synth_root(cfg: config.Config) -> Path:
+    return Path(cfg.data.root)
+
+
+def prepare_data(cfg: config.Config, num_silos: int) -> None:
+    """Make sure the data (and its decode cache) exist; run on one rank before the others read."""
+    if cfg.data.format == "synth":
+        from dfl.data import synth
+
+        synth.generate(synth_root(cfg), silos=num_silos, frames=cfg.data.synth_frames, size=cfg.data.input_size,
+                       seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
+    read_split(cfg, cfg.data.train)
+    read_split(cfg, cfg.data.test)
+
+
+def read_split(cfg: config.Config, split: str) -> Frames:
+    fmt = "dronet" if cfg.data.format == "synth" else cfg.data.format
+    size = (cfg.data.input_size, cfg.data.input_size)
+    return load_frames(Path(cfg.data.root) / split, fmt=fmt, size=size, channels=cfg.data.channels)
+
+
+def silo_frames(cfg: config.Config, rank: int, num_silos: int) -> tuple[Frames, Frames]:
+    """This silo's training frames, and the training set as a whole (for baselines)."""
+    train = read_split(cfg, cfg.data.train)
+    parts = partition(train, num_silos, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
+    return train.subset(parts[rank]), train
+
+
+class Silo:
+    """Everything one rank builds from the config, then trains."""
+
+    def __init__(self, cfg: config.Config, rank: int, world: int, resume: bool) -> None:
+        self.cfg, self.rank, self.world = cfg, rank, world
+        self.run_dir = Path(cfg.output.dir)
+        topo = topology.load(cfg.topology.name)
+        if world != topo.num_silos:
+            raise DflError(f"topology '{topo.name}' has {topo.num_silos} silos but torchrun started {world} "
+                           f"processes; use --nproc-per-node {topo.num_silos} (or launch/run.sh)")
+        self.topo = topo
+        input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
+        torch.manual_seed(cfg.train.seed)  # every silo starts from the same model
+        self.model = build(cfg.model.name, input_shape)
+        self.input_shape = input_shape
+        self.message = flatten_into(self.model)
+
+        params = DelayParams(model_bits=self.message.nbytes * 8, compute_ms=cfg.links.compute_ms or 0.0,
+                             local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
+                             access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
+        self.overlay = overlay.build(cfg.topology.overlay, topo, params)
+        self.cycle_ms = overlay.round_ms(self.overlay)
+        self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
+        self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
+                         "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,
+                         "input_shape": list(input_shape)}
+
+        # Collectives (evaluation, barriers) get their own group, apart from the exchange.
+        self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
+        if rank == 0:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            prepare_data(cfg, world)
+            if not resume:
+                config.dump(cfg, self.run_dir / "config.yaml")
+        dist.barrier(group=self.group)
+        self.frames, train_all = silo_frames(cfg, rank, world)
+        self.test = None
+        if rank == 0:
+            test = read_split(cfg, cfg.data.test)
+            if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
+                test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
+            self.test = test
+            self.train_mean = float(np.mean(train_all.angles))
+        lam = cfg.eval.silos
+        if lam is not None and any(not 0 <= s < world for s in lam):
+            raise DflError(f"eval.silos lists {lam}; silos are 0..{world - 1}")
+        self.eval_weight = 1.0 if lam is None or rank in lam else 0.0
+
+        self.trainer = LocalTrainer(self.model, self.frames, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
+                                    seed=cfg.train.seed * 1_000 + rank)
+        self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms)
+        self.mixer = Mixer(self.view, self.message, self.links, timeout_s=cfg.comm.timeout_s)
+        self.start_round = 0
+        if resume:
+            self._resume()
+        keep = self.start_round - 1 if resume else None
+        self.silo_log = JsonlSink(self.run_dir / "silos" / f"silo_{rank:02d}.jsonl", keep_through_round=keep)
+        self.global_log = JsonlSink(self.run_dir / "metrics.jsonl", keep_through_round=keep) if rank == 0 else None
+        self.last_eval: dict | None = None
+
+    def _resume(self) -> None:
+        found = torch.tensor([-1], dtype=torch.int64)
+        if self.rank == 0:
+            r = checkpoint.last_complete_round(self.run_dir, self.identity)
+            found[0] = -1 if r is None else r
+        dist.broadcast(found, src=0, group=self.group)
+        r = int(found[0])
+        if r < 0:
+            log.info("no complete checkpoint in %s; starting from round 0", self.run_dir)
+            return
+        state = checkpoint.load(checkpoint.path_for(self.run_dir, self.rank, r), self.identity)
+        with torch.no_grad():
+            self.message.params.copy_(state["params"])
+        self.trainer.load_state_dict(state["trainer"])
+        self.links.virtual_s = float(state["virtual_s"])
+        self.links.paused_s -= float(state["wall_s"])  # the wall clock continues where it stopped
+        self.start_round = r + 1
+        if self.rank == 0:
+            log.info("resuming %s after round %d", self.run_dir, r)
+
+    # ------------------------------------------------------------------ per round
+
+    def after_round(self, res: RoundResult) -> None:
+        cfg = self.cfg
+        row = {"round": res.round, "wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s,
+               **{k: v for k, v in asdict(res).items() if k != "round"}}
+        self.silo_log.write(row)
+        last = res.round == cfg.train.rounds - 1
+        if (res.round + 1) % cfg.eval.every == 0 or last:
+            self.evaluate(res.round, row)
+        elif self.rank == 0 and cfg.output.log_every and (res.round + 1) % cfg.output.log_every == 0:
+            log.info("round %d/%d  wall %.1f s  emulated %.2f s  loss %.4f", res.round + 1, cfg.train.rounds,
+                     row["wall_s"], row["emulated_s"], res.loss)
+        if cfg.checkpoint.every and ((res.round + 1) % cfg.checkpoint.every == 0 or last):
+            state = {"params": self.message.params.clone(), "trainer": self.trainer.state_dict(),
+                     "virtual_s": self.links.virtual_s, "wall_s": self.links.wall_s()}
+            checkpoint.save(self.run_dir, self.rank, res.round, self.identity, state, keep=cfg.checkpoint.keep)
+        inject_fault(self.rank, res.round)
+
+    def evaluate(self, round: int, row: dict) -> None:
+        """Average, score on rank 0, and keep all of it off both clocks."""
+        t0 = time.monotonic()
+        buffers = [b for _, b in self.model.named_buffers()]
+        theta, avg_buffers, consensus = federated_average(self.message.params, buffers, self.eval_weight, self.group)
+        if self.rank == 0:
+            model = build(self.cfg.model.name, self.input_shape)
+            flat = flatten_into(model)
+            with torch.no_grad():
+                flat.params.copy_(theta)
+                for b, v in zip(model.buffers(), avg_buffers):
+                    b.copy_(v)
+            result = {"round": round, **score(model, self.test), "consensus": consensus,
+                      "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]}
+            self.global_log.write(result)
+            self.last_eval = result
+            self.averaged = model
+            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f  consensus %.2e",
+                     round + 1, self.cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"],
+                     result["eva"], consensus)
+        dist.barrier(group=self.group)
+        self.links.pause(time.monotonic() - t0)
+
+    def train(self) -> None:
+        if self.rank == 0:
+            log.info("%s: %d silos, overlay %s (cycle time %.1f ms), %s %s, %d parameters (%d B per message), "
+                     "rounds %d..%d", self.topo.name, self.world, self.cfg.topology.overlay, self.cycle_ms,
+                     self.cfg.model.name, self.input_shape, self.identity["num_parameters"], self.message.nbytes,
+                     self.start_round, self.cfg.train.rounds - 1)
+        if self.start_round < self.cfg.train.rounds:
+            run(self.trainer, self.mixer, self.links, local_steps=self.cfg.train.local_steps,
+                start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round)
+        else:  # resumed after the final round: evaluate what the checkpoints hold
+            self.evaluate(self.cfg.train.rounds - 1, {"wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s})
+        dist.barrier(group=self.group)
+        if self.rank == 0:
+            self.finish()
+
+    def finish(self) -> None:
+        """Write the averaged model and a summary beside the metrics."""
+        save_model(self.run_dir / "model.pt", self.averaged, name=self.cfg.model.name, input_shape=self.input_shape,
+                   extra={"round": self.last_eval["round"], "topology": self.topo.name,
+                          "overlay": self.cfg.topology.overlay})
+        write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.cycle_ms,
+                      num_silos=self.world, cfg=self.cfg, num_parameters=self.identity["num_parameters"])
+
+
+def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: float, *, cycle_ms: float,
+                  num_silos: int, cfg: config.Config, num_parameters: int) -> dict:
+    """Write ``summary.json`` (final metrics beside the constant baseline) and log it."""
+    from dfl import metrics
+
+    summary = {**last_eval, "constant_rmse": metrics.rmse(test.angles, np.full(len(test), train_mean)),
+               "cycle_time_ms": cycle_ms, "num_silos": num_silos, "rounds": cfg.train.rounds,
+               "model": cfg.model.name, "num_parameters": num_parameters}
+    tmp = run_dir / ".summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, run_dir / "summary.json")
+    log.info("done: RMSE %.4f (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
+             summary["rmse"], summary["constant_rmse"], cfg.train.rounds, summary["wall_s"], summary["emulated_s"],
+             run_dir)
+    return summary
+
+
+def inject_fault(rank: int, round: int) -> None:
+    """Fault injection for tests and drills: ``DFL_FAULT=ACTION:RANK:ROUND``.
+
+    After ``ROUND`` completes, silo ``RANK`` sends itself SIGKILL (``kill``) or
+    SIGSTOP (``stop``), on the first attempt only, so a group restarted by
+    ``torchrun --max-restarts`` runs clean.
+    """
+    spec = os.environ.get("DFL_FAULT")
+    if not spec or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0:
+        return
+    action, at_rank, at_round = spec.split(":")
+    if int(at_rank) == rank and int(at_round) == round:
+        log.warning("DFL_FAULT: %s after round %d", action, round)
+        logging.shutdown()
+        os.kill(os.getpid(), {"kill": signal.SIGKILL, "stop": signal.SIGSTOP}[action])
+
+
+def init_process_group(timeout: timedelta) -> None:
+    """Join the gloo group, with store keys kept apart per torchrun attempt.
+
+    A group restarted by ``--max-restarts`` may meet the previous attempt's
+    store, whose stale gloo addresses would make the new mesh connect to dead
+    ports; a per-attempt prefix keeps each attempt to its own keys.
+    """
+    store, rank, world = next(dist.rendezvous("env://", timeout=timeout))
+    attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")
+    dist.init_process_group("gloo", store=dist.PrefixStore(f"dfl/attempt_{attempt}", store), rank=rank,
+                            world_size=world, timeout=timeout)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
+        raise DflError("dfl.silo runs under torchrun: torchrun --standalone --nproc-per-node N -m dfl.silo --config F")
+    rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+    setup_logging(rank)
+    torch.set_num_threads(1)  # many silos share few cores
+    cfg = resolve_config(args)
+    resume = args.resume is not None or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
+    init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
+    try:
+        silo = Silo(cfg, rank, world, resume)
+        silo.train()
+    finally:
+        dist.destroy_process_group()
+    return 0
+
+
+def entry(main_fn=None, argv: list[str] | None = None) -> None:
+    """Run ``main_fn``; user errors and failed peers become one line and a non-zero exit."""
+    try:
+        sys.exit((main_fn or main)(argv))
+    except DflError as exc:
+        print(f"error: silo {os.environ.get('RANK', '?')}: {exc}", file=sys.stderr)
+        os._exit(2)  # skip gloo teardown, which can hang on a half-built group
+    except PeerFailure as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        os._exit(1)
+    except RuntimeError as exc:
+        if "gloo" not in str(exc).lower() and "connection" not in str(exc).lower():
+            raise
+        # A collective (setup, evaluation) lost a peer: the peer's own log says why.
+        print(f"error: silo {os.environ.get('RANK', '?')}: lost the group ({gloo_reason(exc)})", file=sys.stderr)
+        os._exit(1)
+
+
+if __name__ == "__main__":
+    entry()

@@ -1,0 +1,39 @@
+"""Shared fixtures: a small synthetic driving set, made once per test session."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def synth11(tmp_path_factory) -> Path:
+    """11 silos x 48 frames of 32x32 synthetic driving, plus 64 test frames."""
+    from dfl.data import synth
+
+    root = tmp_path_factory.mktemp("synth") / "synth-32-11"
+    synth.generate(root, silos=11, frames=48, size=32, seed=0, test_frames=64)
+    return root
+
+
+def torchrun(nproc: int, *args: str, env: dict | None = None, timeout: float = 400,
+             extra: tuple[str, ...] = (), module: str = "dfl.silo") -> subprocess.CompletedProcess:
+    """Run ``torchrun --standalone --nproc-per-node N [extra] -m MODULE ARGS`` and capture it."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(nproc),
+           *extra, "-m", module, *args]
+    full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=full_env, cwd=REPO)
+
+
+def errors(proc: subprocess.CompletedProcess) -> str:
+    """The silos' own error lines from a torchrun run (torchrun's report buries them)."""
+    lines = [line for line in proc.stderr.splitlines() if "error:" in line or "ERROR" in line]
+    return "\n".join(lines) or proc.stderr[-2000:]

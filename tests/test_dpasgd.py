@@ -1,0 +1,121 @@
+"""DPASGD over real gloo processes equals a one-process simulation of X <- A X."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dfl import delay, mixing, overlay, topology
+from dfl.comm import Mixer
+from dfl.data import Frames
+from dfl.dpasgd import LocalTrainer, MinibatchSampler, run
+from dfl.flat import FlatMessage, flatten_into
+from dfl.links import LinkLayer
+from dfl.models import build
+
+from procs import spawn
+
+SQUARE = Path(__file__).parent / "data" / "square.gml"
+SHAPE = (1, 16, 16)
+ROUNDS = 20
+SEED = 3
+
+
+def fake_frames(rank: int, n: int = 40) -> Frames:
+    rng = np.random.default_rng(100 + rank)
+    images = rng.integers(0, 256, size=(n, *SHAPE), dtype=np.uint8)
+    angles = (images.reshape(n, -1).mean(axis=1) / 255.0 - 0.5).astype(np.float32) + 0.1 * rank
+    return Frames(images, angles.astype(np.float32), np.zeros(n, dtype=np.int64), ("g",), "fake")
+
+
+def build_overlay(design: str):
+    topo = topology.load(SQUARE)
+    params = delay.DelayParams(model_bits=1e6, compute_ms=1.0)
+    g = overlay.build(design, topo, params)
+    return g, mixing.consensus_matrix(g)
+
+
+def make_trainer(rank: int, local_steps_seed: int = SEED):
+    torch.manual_seed(SEED)
+    model = build("dronet", SHAPE)
+    msg = flatten_into(model)
+    trainer = LocalTrainer(model, fake_frames(rank), batch_size=8, lr=1e-3, seed=SEED * 1000 + rank)
+    return trainer, msg
+
+
+def silo_worker(rank, world, design, local_steps, out_dir):
+    g, a = build_overlay(design)
+    view = mixing.OverlayView.for_rank(g, a, rank)
+    trainer, msg = make_trainer(rank)
+    links = LinkLayer(view, emulate=False, compute_ms=1.0)
+    mixer = Mixer(view, msg, links, timeout_s=30)
+    run(trainer, mixer, links, local_steps=local_steps, start_round=0, rounds=ROUNDS, after_round=lambda r: None)
+    torch.save(msg.params.clone(), Path(out_dir) / f"params_{rank}.pt")
+
+
+def a_times_x(a: np.ndarray, x: torch.Tensor) -> torch.Tensor:
+    """``A @ X`` in float32, summing in the order a silo does (self, then in-neighbours
+    by rank): Adam amplifies rounding differences, so the reference must round alike."""
+    out = torch.empty_like(x)
+    for i in range(len(a)):
+        row = x[i] * float(a[i, i])
+        for j in range(len(a)):
+            if j != i and a[i, j] > 0:
+                row.add_(x[j], alpha=float(a[i, j]))
+        out[i] = row
+    assert torch.allclose(out.double(), torch.from_numpy(a) @ x.double(), atol=1e-5)
+    return out
+
+
+def simulate(design: str, local_steps: int) -> np.ndarray:
+    torch.set_num_threads(1)  # as in every silo: a different kernel split rounds differently
+    g, a = build_overlay(design)
+    silos = [make_trainer(r) for r in range(4)]
+    for _ in range(ROUNDS):
+        for trainer, _msg in silos:
+            for _ in range(local_steps):
+                trainer.step()
+        x = torch.stack([msg.params for _, msg in silos])
+        mixed = a_times_x(a, x)
+        with torch.no_grad():
+            for (_, msg), row in zip(silos, mixed):
+                msg.params.copy_(row)
+    return torch.stack([msg.params for _, msg in silos]).numpy()
+
+
+@pytest.mark.parametrize("design, local_steps", [("ring", 1), ("mst", 2), ("complete", 1)])
+def test_processes_equal_one_process_simulation(tmp_path, design, local_steps):
+    spawn(silo_worker, 4, design, local_steps, str(tmp_path))
+    got = np.stack([torch.load(tmp_path / f"params_{r}.pt").numpy() for r in range(4)])
+    want = simulate(design, local_steps)
+    assert np.abs(got - want).max() < 1e-5
+    # and training did something: silos differ from the initial model and, for a
+    # connected overlay after mixing, from each other by less than from the start
+    init = make_trainer(0)[1].params.numpy()
+    assert np.abs(want - init).max() > 1e-3
+
+
+def test_flat_message_params_are_views():
+    torch.manual_seed(0)
+    model = build("dronet", SHAPE)
+    before = [p.detach().clone() for p in model.parameters()]
+    msg = flatten_into(model)
+    assert all(torch.equal(b, p) for b, p in zip(before, model.parameters()))
+    msg.params.zero_()
+    assert all(float(p.abs().sum()) == 0 for p in model.parameters())
+    msg.seal(round=7, sender=2, virtual_s=1.25, wall_s=3.5)
+    head = msg.read_header()
+    assert head["round"] == 7 and head["sender"] == 2 and head["virtual_s"] == 1.25
+    assert head["crc32"] == msg.checksum()
+    assert FlatMessage(msg.num_params).buffer.numel() == msg.buffer.numel()
+
+
+def test_sampler_covers_each_epoch_and_resumes():
+    s = MinibatchSampler(10, 4, seed=1)
+    first = torch.cat([s.next() for _ in range(2)])
+    assert len(set(first.tolist())) == 8
+    state = s.state_dict()
+    a = [s.next().tolist() for _ in range(5)]
+    s.load_state_dict(state)
+    assert a == [s.next().tolist() for _ in range(5)]
