@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast demo gaia nws overlays bench-links clean
+.PHONY: setup test test-fast demo gaia nws sfl table overlays bench-links clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,16 @@ gaia: setup
 
 nws: setup
 	$(PY) -m dfl.cli run launch/nws.yaml
+
+## server-based FL on gaia (a server plus 11 clients)
+sfl: setup
+	$(PY) -m dfl.cli sfl launch/gaia_sfl.yaml
+
+## the learning-method comparison table on the synthetic set (results/table.md)
+table: setup
+	$(PY) -m dfl.data.synth --out data/synth-64-11 --silos 11 --frames 300 --size 64 --seed 0 --test-frames 400
+	$(PY) -m dfl.experiments table --data data/synth-64-11 --format synth --out results --rounds 200 \
+		--set data.synth_frames=300 --set data.synth_test_frames=400
 
 ## overlay designs and cycle times for gaia and nws
 overlays: setup

@@ -119,3 +119,41 @@ def test_sampler_covers_each_epoch_and_resumes():
     a = [s.next().tolist() for _ in range(5)]
     s.load_state_dict(state)
     assert a == [s.next().tolist() for _ in range(5)]
+
+
+def poisoned_worker(rank, world, out_dir):
+    g, a = build_overlay("complete")
+    view = mixing.OverlayView.for_rank(g, a, rank)
+    trainer, msg = make_trainer(rank)
+    links = LinkLayer(view, emulate=False, compute_ms=1.0)
+    mixer = Mixer(view, msg, links, timeout_s=20, max_bad_messages=3)
+    log = []
+    try:
+        for r in range(6):
+            trainer.step()
+            if rank == 3:
+                msg.params[0] = float("nan")  # a peer that sends garbage
+            before = msg.params.clone()
+            stats = mixer.mix_(r, last=r == 5)
+            log.append({"round": r, "rejected": stats.rejected, "finite": bool(torch.isfinite(msg.params).all()),
+                        "before": before, "after": msg.params.clone()})
+    except Exception as exc:  # noqa: BLE001 - the test inspects what was raised
+        log.append({"error": f"{type(exc).__name__}: {exc}"})
+    torch.save(log, Path(out_dir) / f"log_{rank}.pt")
+
+
+def test_poisoned_messages_are_refused_then_abort(tmp_path):
+    spawn(poisoned_worker, 4, str(tmp_path))
+    for rank in range(3):
+        log = torch.load(tmp_path / f"log_{rank}.pt", weights_only=False)
+        rounds = [x for x in log if "round" in x]
+        assert [x["rejected"] for x in rounds] == [1, 1]  # the third bad message aborts
+        assert all(x["finite"] for x in rounds)
+        assert "PeerFailure" in log[-1]["error"] and "3 bad messages in a row from silo 3 (D)" in log[-1]["error"]
+        assert "non-finite" in log[-1]["error"]
+        # silo 3's weight stayed with the receiver: the result is the mean of the healthy three
+        # (complete overlay, A = 1/4), computed from their own parameters only
+    healthy = [torch.load(tmp_path / f"log_{r}.pt", weights_only=False)[0] for r in range(3)]
+    mean_healthy = sum(0.25 * h["before"] for h in healthy)
+    for rank, h in enumerate(healthy):
+        assert torch.allclose(h["after"], mean_healthy + 0.25 * h["before"], atol=1e-6)

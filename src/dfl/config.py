@@ -136,9 +136,11 @@ class CheckpointConfig:
 @dataclass(frozen=True, kw_only=True)
 class CommConfig:
     timeout_s: float = 30.0  # a neighbour silent this long fails the round
+    max_bad_messages: int = 3  # consecutive unusable messages from one peer before the run aborts
 
     def __post_init__(self) -> None:
         _positive("comm.timeout_s", self.timeout_s)
+        _positive("comm.max_bad_messages", self.max_bad_messages)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -205,6 +205,8 @@ class Federation:
                      self.topo.name, self.topo.labels[self.star.graph["centre"]], self.num_silos, self.round_ms,
                      cfg.model.name, count_parameters(self.model))
         pending = dist.irecv(self.message.buffer, src=SERVER) if self.rank != SERVER else None
+        dist.barrier(group=self.group)  # start both clocks together, after every process's set-up
+        self.links.wall_origin = time.monotonic()
         for r in range(cfg.train.rounds):
             if self.rank == SERVER:
                 row = self.serve_round(r)

@@ -153,7 +153,8 @@ class Silo:
         self.trainer = LocalTrainer(self.model, self.frames, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
                                     seed=cfg.train.seed * 1_000 + rank)
         self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms)
-        self.mixer = Mixer(self.view, self.message, self.links, timeout_s=cfg.comm.timeout_s)
+        self.mixer = Mixer(self.view, self.message, self.links, timeout_s=cfg.comm.timeout_s,
+                           max_bad_messages=cfg.comm.max_bad_messages)
         self.start_round = 0
         if resume:
             self._resume()
@@ -230,6 +231,8 @@ class Silo:
                      "rounds %d..%d", self.topo.name, self.world, self.cfg.topology.overlay, self.cycle_ms,
                      self.cfg.model.name, self.input_shape, self.identity["num_parameters"], self.message.nbytes,
                      self.start_round, self.cfg.train.rounds - 1)
+        dist.barrier(group=self.group)  # start both clocks together, after every silo's set-up
+        self.links.wall_origin = time.monotonic()
         if self.start_round < self.cfg.train.rounds:
             run(self.trainer, self.mixer, self.links, local_steps=self.cfg.train.local_steps,
                 start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round)

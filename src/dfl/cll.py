@@ -1,0 +1,102 @@
+"""Centralised learning (CLL): one process trains on every silo's frames pooled together.
+
+The reference point without privacy: the same model, optimiser, batch size and
+input pipeline as a silo, on the union of all silos' training data, scored on
+the same test set. By default it gets the same number of sample-gradient
+evaluations as the federation it is compared with (``rounds * local_steps *
+num_silos`` minibatches)::
+
+    python -m dfl.cll --config launch/demo.yaml [--steps N] [--eval-every K] [--set key=value]
+
+Writes ``metrics.jsonl`` (step, epoch, RMSE, EVA, wall time), ``model.pt`` and
+``summary.json`` to ``output.dir`` (``runs/NAME-cll`` style paths are up to you).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dfl import config, metrics, topology
+from dfl.dpasgd import LocalTrainer
+from dfl.errors import DflError, run_cli
+from dfl.evaluate import score
+from dfl.models import build, count_parameters, save_model
+from dfl.runlog import JsonlSink, setup_logging
+from dfl.silo import prepare_data, read_split
+
+log = logging.getLogger("dfl.cll")
+
+
+def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int | None = None) -> dict:
+    """Train centrally and return the summary (also written to ``output.dir``)."""
+    torch.set_num_threads(1)
+    num_silos = topology.load(cfg.topology.name).num_silos
+    steps = steps or cfg.train.rounds * cfg.train.local_steps * num_silos
+    if steps < 1:
+        raise DflError(f"--steps must be >= 1, got {steps}")
+    run_dir = Path(cfg.output.dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    prepare_data(cfg, num_silos)
+    train, test = read_split(cfg, cfg.data.train), read_split(cfg, cfg.data.test)
+    if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
+        test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
+    config.dump(cfg, run_dir / "config.yaml")
+
+    input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
+    torch.manual_seed(cfg.train.seed)
+    model = build(cfg.model.name, input_shape)
+    trainer = LocalTrainer(model, train, batch_size=cfg.train.batch_size, lr=cfg.train.lr, seed=cfg.train.seed)
+    steps_per_epoch = max(1, len(train) // trainer.sampler.batch_size)
+    eval_every = eval_every or max(1, steps // 10)
+    sink = JsonlSink(run_dir / "metrics.jsonl")
+    log.info("CLL: %s on %d pooled frames from %d silos, %d steps (%.1f epochs), eval every %d", cfg.model.name,
+             len(train), num_silos, steps, steps / steps_per_epoch, eval_every)
+    t0, paused, losses, result = time.monotonic(), 0.0, [], {}
+    for step in range(1, steps + 1):
+        losses.append(trainer.step())
+        if step % eval_every == 0 or step == steps:
+            e0 = time.monotonic()
+            result = {"step": step, "epoch": step / steps_per_epoch, **score(model, test),
+                      "loss": float(np.mean(losses)), "wall_s": e0 - t0 - paused}
+            sink.write(result)
+            losses = []
+            log.info("step %d/%d  epoch %.2f  wall %.1f s  RMSE %.4f  EVA %.3f", step, steps, result["epoch"],
+                     result["wall_s"], result["rmse"], result["eva"])
+            paused += time.monotonic() - e0
+    sink.close()
+    save_model(run_dir / "model.pt", model, name=cfg.model.name, input_shape=input_shape,
+               extra={"round": steps, "topology": "cll", "overlay": "none"})
+    summary = {**result, "constant_rmse": metrics.constant_baseline(train.angles, test.angles),
+               "random_rmse": metrics.random_baseline(train.angles, test.angles, seed=cfg.train.seed),
+               "steps": steps, "model": cfg.model.name, "num_parameters": count_parameters(model),
+               "num_frames": len(train)}
+    tmp = run_dir / ".summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, run_dir / "summary.json")
+    log.info("done: RMSE %.4f (constant baseline %.4f) after %d steps; run in %s", summary["rmse"],
+             summary["constant_rmse"], steps, run_dir)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dfl.cll", description="Centralised training on pooled data.")
+    parser.add_argument("--config", type=Path, required=True)
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--steps", type=int, help="minibatch steps (default: rounds x local_steps x silos)")
+    parser.add_argument("--eval-every", type=int, help="evaluate every K steps (default: steps/10)")
+    args = parser.parse_args(argv)
+    setup_logging()
+    train_cll(config.load_config(args.config, args.overrides), steps=args.steps, eval_every=args.eval_every)
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,40 @@
+"""The experiment runner end to end on a tiny synthetic set: two cells, one round."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO
+
+pytestmark = pytest.mark.slow
+SQUARE = REPO / "tests" / "data" / "square.gml"
+
+
+def test_table_runner_writes_and_resumes(tmp_path):
+    from dfl.data import synth
+
+    data = tmp_path / "synth"
+    synth.generate(data, silos=4, frames=24, size=32, seed=0, test_frames=16)
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
+           "--out", str(out), "--models", "dronet", "--methods", "cll,dfl", "--topologies", str(SQUARE),
+           "--rounds", "1", "--input-size", "32", "--set", "data.synth_frames=24", "--set", "data.synth_test_frames=16"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = json.loads((out / "table.json").read_text())
+    methods = [r["method"] for r in table["rows"]]
+    assert methods == ["Random", "Constant", "DroNet CLL", "DroNet DFL"]
+    md = (out / "table.md").read_text()
+    for r in table["rows"]:
+        assert f"| {r['method']} | {r['rmse']:.4f} |" in md
+    dfl_summary = json.loads((out / "runs" / "dronet-dfl-square" / "summary.json").read_text())
+    assert table["rows"][3]["rmse"] == pytest.approx(dfl_summary["rmse"])
+    cll_summary = json.loads((out / "runs" / "dronet-cll-square" / "summary.json").read_text())
+    assert cll_summary["steps"] == 4  # 1 round x 1 local step x 4 silos
+    # a second call finds every cell done and only rewrites the table
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
+    assert again.returncode == 0 and again.stderr.count("done before, skipped") == 2
