@@ -2,9 +2,12 @@
 
 ``theta = sum(lambda_i theta_i) / sum(lambda_i)`` over the silos that take
 part (``lambda_i`` in {0, 1}). BatchNorm running statistics never cross the
-wire during training (only parameters do); for evaluation they are averaged
-with the same weights, which gives the averaged model statistics of the
-federation's data as a whole. The collectives here run on their own process
+wire during training (only parameters do), and each silo's statistics describe its own
+model on its own data, so averaging them does not describe the averaged model.
+For evaluation the averaged model is recalibrated federatedly instead: every
+silo runs it over a few batches of its own frames and reports the first and
+second moments at each BatchNorm layer; their lambda-weighted mean gives the
+statistics of the pooled data without pooling any frame. The collectives here run on their own process
 group, outside the training exchange, and the caller takes their time off
 both clocks.
 """
@@ -60,3 +63,51 @@ def federated_average(params: torch.Tensor, buffers: list[torch.Tensor], weight:
     gap = torch.tensor([float(torch.sum((params - theta) ** 2)), 1.0], dtype=torch.float64)
     dist.all_reduce(gap, group=group)
     return theta, out, float(gap[0] / gap[1])
+
+
+def _batchnorms(model: nn.Module) -> list[nn.modules.batchnorm._BatchNorm]:
+    return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(model: nn.Module, frames: Frames | None, *, weight: float, group: dist.ProcessGroup,
+                          max_frames: int = 256, batch_size: int = 64) -> None:
+    """Set ``model``'s BatchNorm statistics to the weighted mean of every silo's moments.
+
+    Args:
+        model: The averaged model, the same on every rank.
+        frames: This rank's training frames (None on a rank without data, e.g. an SFL server).
+        weight: lambda_i; ranks with weight 0 (or no frames) contribute nothing.
+        group: The evaluation process group.
+        max_frames: Frames per silo used, evenly spaced through its data.
+    """
+    bns = _batchnorms(model)
+    if not bns:
+        return
+    if frames is not None and len(frames) and weight > 0:
+        saved = [bn.momentum for bn in bns]
+        for bn in bns:
+            bn.reset_running_stats()
+            bn.momentum = None  # cumulative average over the batches below
+        model.train()
+        idx = np.linspace(0, len(frames) - 1, min(len(frames), max_frames)).astype(np.int64)
+        images = torch.from_numpy(np.ascontiguousarray(frames.images[idx]))
+        for start in range(0, len(idx), batch_size):
+            model(to_float(images[start : start + batch_size]))
+        for bn, momentum in zip(bns, saved):
+            bn.momentum = momentum
+        moments = [t for bn in bns for t in (bn.running_mean, bn.running_var + bn.running_mean**2)]
+        packed = torch.cat([t.reshape(-1).double() for t in moments] + [torch.ones(1, dtype=torch.float64)]) * weight
+    else:
+        size = sum(2 * bn.running_mean.numel() for bn in bns) + 1
+        packed = torch.zeros(size, dtype=torch.float64)
+    dist.all_reduce(packed, group=group)
+    packed /= packed[-1].clone()
+    offset = 0
+    for bn in bns:
+        n = bn.running_mean.numel()
+        mean, square = packed[offset : offset + n], packed[offset + n : offset + 2 * n]
+        bn.running_mean.copy_(mean.to(bn.running_mean.dtype))
+        bn.running_var.copy_((square - mean**2).clamp_min(0).to(bn.running_var.dtype))
+        offset += 2 * n
+    model.eval()

@@ -35,7 +35,7 @@ from dfl.comm import PeerFailure, gloo_reason, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError
-from dfl.evaluate import score
+from dfl.evaluate import recalibrate_batchnorm, score
 from dfl.flat import FlatMessage, flatten_into
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
@@ -113,6 +113,7 @@ class Federation:
             self.log = JsonlSink(self.run_dir / "metrics.jsonl")
             self.server_log = JsonlSink(self.run_dir / "server.jsonl")
         else:
+            self.trainer_frames = frames
             self.trainer = LocalTrainer(self.model, frames, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
                                         seed=cfg.train.seed * 1_000 + rank - 1)
             self.log = JsonlSink(self.run_dir / "silos" / f"silo_{rank - 1:02d}.jsonl")
@@ -187,12 +188,22 @@ class Federation:
     # ------------------------------------------------------------------ loop
 
     def evaluate(self, r: int, row: dict) -> None:
+        """Score the global model (BatchNorm recalibrated on the clients' data) on the server."""
         t0 = time.monotonic()
+        model = build(self.cfg.model.name, self.input_shape)
+        flat = flatten_into(model)
+        with torch.no_grad():
+            if self.rank == SERVER:
+                flat.params.copy_(self.message.params)
+            dist.broadcast(flat.params, src=SERVER, group=self.group)
+        frames = None if self.rank == SERVER else self.trainer_frames
+        recalibrate_batchnorm(model, frames, weight=1.0, group=self.group)
         if self.rank == SERVER:
-            result = {"round": r, **score(self.model, self.test), "consensus": 0.0,
+            result = {"round": r, **score(model, self.test), "consensus": 0.0,
                       "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]}
             self.log.write(result)
             self.last_eval = result
+            self.averaged = model
             log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f", r + 1, self.cfg.train.rounds,
                      row["wall_s"], row["emulated_s"], result["rmse"], result["eva"])
         dist.barrier(group=self.group)
@@ -218,7 +229,7 @@ class Federation:
                 self.evaluate(r, row)
         dist.barrier(group=self.group)
         if self.rank == SERVER:
-            save_model(self.run_dir / "model.pt", self.model, name=cfg.model.name, input_shape=self.input_shape,
+            save_model(self.run_dir / "model.pt", self.averaged, name=cfg.model.name, input_shape=self.input_shape,
                        extra={"round": cfg.train.rounds - 1, "topology": self.topo.name, "overlay": "star"})
             write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.round_ms,
                           num_silos=self.num_silos, cfg=cfg, num_parameters=count_parameters(self.model))

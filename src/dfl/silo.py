@@ -44,7 +44,7 @@ from dfl.data import Frames, load_frames, partition
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
-from dfl.evaluate import federated_average, score
+from dfl.evaluate import federated_average, recalibrate_batchnorm, score
 from dfl.flat import flatten_into
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
@@ -203,17 +203,18 @@ class Silo:
         inject_fault(self.rank, res.round)
 
     def evaluate(self, round: int, row: dict) -> None:
-        """Average, score on rank 0, and keep all of it off both clocks."""
+        """Average, recalibrate BatchNorm on every silo's data, score on rank 0; all off both clocks."""
         t0 = time.monotonic()
         buffers = [b for _, b in self.model.named_buffers()]
         theta, avg_buffers, consensus = federated_average(self.message.params, buffers, self.eval_weight, self.group)
+        model = build(self.cfg.model.name, self.input_shape)
+        flat = flatten_into(model)
+        with torch.no_grad():
+            flat.params.copy_(theta)
+            for b, v in zip(model.buffers(), avg_buffers):
+                b.copy_(v)
+        recalibrate_batchnorm(model, self.frames, weight=self.eval_weight, group=self.group)
         if self.rank == 0:
-            model = build(self.cfg.model.name, self.input_shape)
-            flat = flatten_into(model)
-            with torch.no_grad():
-                flat.params.copy_(theta)
-                for b, v in zip(model.buffers(), avg_buffers):
-                    b.copy_(v)
             result = {"round": round, **score(model, self.test), "consensus": consensus,
                       "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]}
             self.global_log.write(result)
