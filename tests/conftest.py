@@ -33,6 +33,14 @@ def torchrun(nproc: int, *args: str, env: dict | None = None, timeout: float = 4
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=full_env, cwd=REPO)
 
 
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def errors(proc: subprocess.CompletedProcess) -> str:
     """The silos' own error lines from a torchrun run (torchrun's report buries them)."""
     lines = [line for line in proc.stderr.splitlines() if "error:" in line or "ERROR" in line]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -27,13 +28,30 @@ def gaia_args(root, run_dir, *more):
             *[x for kv in more for x in ("--set", kv)]]
 
 
-def test_gaia_ring_eleven_silos(synth11, tmp_path):
-    """11 silos on gaia/ring: files written, losses finite, emulated round time = Karp cycle time."""
-    run_dir = tmp_path / "run"
-    rounds, tc = 24, 5.0
-    proc = torchrun(11, *gaia_args(synth11, run_dir, f"train.rounds={rounds}", "eval.every=12",
-                                   "checkpoint.every=12", f"links.compute_ms={tc}"))
+ROUNDS, TC = 24, 5.0
+
+
+def gaia_ring_args(root, run_dir):
+    return gaia_args(root, run_dir, f"train.rounds={ROUNDS}", "eval.every=12", "checkpoint.every=12",
+                     f"links.compute_ms={TC}")
+
+
+@pytest.fixture(scope="module")
+def gaia_run(synth11, tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("gaia") / "run"
+    proc = torchrun(11, *gaia_ring_args(synth11, run_dir))
     assert proc.returncode == 0, errors(proc)
+    return run_dir
+
+
+def final_params(run_dir):
+    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{ROUNDS - 1:06d}.pt",
+                                weights_only=True)["params"].numpy() for r in range(11)])
+
+
+def test_gaia_ring_eleven_silos(gaia_run):
+    """11 silos on gaia/ring: files written, losses finite, emulated round time = Karp cycle time."""
+    run_dir, rounds, tc = gaia_run, ROUNDS, TC
 
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
     assert cfg["train"]["rounds"] == rounds and cfg["links"]["compute_ms"] == tc
@@ -72,3 +90,27 @@ def test_world_size_must_match_topology(synth11, tmp_path):
     proc = torchrun(3, *gaia_args(synth11, tmp_path / "run", "train.rounds=2"), timeout=200)
     assert proc.returncode != 0
     assert "topology 'gaia' has 11 silos but torchrun started 3 processes" in proc.stderr
+
+
+def test_two_agents_form_one_federation(synth11, gaia_run, tmp_path):
+    """Two torchrun agents (6 + 5 silos, c10d rendezvous on loopback) train exactly like one agent."""
+    import subprocess
+    import sys
+
+    from conftest import free_port
+
+    run_dir = tmp_path / "run"
+    port = free_port()
+    procs = []
+    for nproc in (6, 5):
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node", str(nproc),
+               "--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{port}", "--rdzv-id", "dfl-test",
+               "-m", "dfl.silo", *gaia_ring_args(synth11, run_dir)]
+        procs.append(subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                      env={**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"}))
+    outs = [p.communicate(timeout=400) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-2000:]
+    assert np.abs(final_params(run_dir) - final_params(gaia_run)).max() < 1e-5
+    hosts = {json.loads((run_dir / "silos" / f"silo_{r:02d}.process.json").read_text())["pid"] for r in range(11)}
+    assert len(hosts) == 11

@@ -50,6 +50,8 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     cmd = torchrun_command(cfg_path, args.overrides, args.resume, n, args.max_restarts, module)
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
+    # one machine: keep gloo on loopback unless the user picked an interface
+    env.setdefault("GLOO_SOCKET_IFNAME", "lo")
     print(f"dfl: starting {n} processes: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
     return subprocess.call(cmd, env=env)
 

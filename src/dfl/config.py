@@ -118,6 +118,9 @@ class EvalConfig:
         _positive("eval.every", self.every)
         if self.silos is not None and not self.silos:
             raise DflError("eval.silos must list at least one silo, or be null for all")
+        if self.silos is not None and len(set(self.silos)) != len(self.silos):
+            twice = sorted({s for s in self.silos if self.silos.count(s) > 1})
+            raise DflError(f"eval.silos lists silo {twice[0]} more than once")
         if self.max_frames is not None:
             _positive("eval.max_frames", self.max_frames)
 

@@ -35,6 +35,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
+import psutil
 import torch
 import torch.distributed as dist
 
@@ -48,7 +49,7 @@ from dfl.evaluate import federated_average, recalibrate_batchnorm, score
 from dfl.flat import flatten_into
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
-from dfl.runlog import JsonlSink, setup_logging
+from dfl.runlog import JsonlSink, claim_run_dir, setup_logging
 
 log = logging.getLogger("dfl.silo")
 
@@ -133,6 +134,7 @@ class Silo:
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
         if rank == 0:
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.lock = claim_run_dir(self.run_dir)
             prepare_data(cfg, world)
             if not resume:
                 config.dump(cfg, self.run_dir / "config.yaml")
@@ -234,12 +236,14 @@ class Silo:
                      self.start_round, self.cfg.train.rounds - 1)
         dist.barrier(group=self.group)  # start both clocks together, after every silo's set-up
         self.links.wall_origin = time.monotonic()
+        self.startup_s = time.time() - psutil.Process().create_time()
         if self.start_round < self.cfg.train.rounds:
             run(self.trainer, self.mixer, self.links, local_steps=self.cfg.train.local_steps,
                 start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round)
         else:  # resumed after the final round: evaluate what the checkpoints hold
             self.evaluate(self.cfg.train.rounds - 1, {"wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s})
         dist.barrier(group=self.group)
+        write_process_report(self.run_dir / "silos" / f"silo_{self.rank:02d}.process.json", self.startup_s)
         if self.rank == 0:
             self.finish()
 
@@ -250,6 +254,7 @@ class Silo:
                           "overlay": self.cfg.topology.overlay})
         write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.cycle_ms,
                       num_silos=self.world, cfg=self.cfg, num_parameters=self.identity["num_parameters"])
+        self.lock.unlink(missing_ok=True)
 
 
 def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: float, *, cycle_ms: float,
@@ -267,6 +272,17 @@ def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: floa
              summary["rmse"], summary["constant_rmse"], cfg.train.rounds, summary["wall_s"], summary["emulated_s"],
              run_dir)
     return summary
+
+
+def write_process_report(path: Path, startup_s: float) -> None:
+    """Start-up time (process start to first round) and peak resident memory of this process."""
+    import resource
+
+    report = {"startup_s": startup_s, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+              "pid": os.getpid(), "host": os.uname().nodename}
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(report))
+    os.replace(tmp, path)
 
 
 def inject_fault(rank: int, round: int) -> None:
