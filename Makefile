@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast demo gaia nws sfl table overlays bench-links clean
+.PHONY: setup test test-fast demo gaia nws sfl table overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
 
 setup: $(STAMP)
 
@@ -49,9 +49,27 @@ overlays: setup
 	$(PY) -m dfl.overlay --topology gaia --model fadnet
 	$(PY) -m dfl.overlay --topology nws --model fadnet
 
-## measured time per round against the Karp cycle time
+## benchmarks: about 30 minutes on 2 cores; writes bench/results.md
+bench: bench-convergence bench-links bench-comm bench-throughput bench-scale
+	$(PY) -m dfl.bench.report bench
+
+bench-convergence: setup
+	$(PY) -m dfl.bench.convergence --rounds 120 --out bench/convergence
+	cp bench/convergence/convergence.png docs/convergence.png
+
+## measured time per round against the Karp cycle time, every design
 bench-links: setup
-	$(PY) -m dfl.bench.links --topology gaia --designs ring,mst,star --rounds 40 --out bench/links-gaia.json
+	$(PY) -m dfl.bench.links --topology gaia --designs ring,mst,mbst,star,complete --rounds 30 --out bench/links-gaia.json
+	$(PY) -m dfl.bench.links --topology nws --designs ring,mst,mbst,star,complete --rounds 30 --out bench/links-nws.json
+
+bench-comm: setup
+	$(PY) -m dfl.bench.comm --topologies gaia,nws --designs ring,complete --rounds 30 --out bench/comm.json
+
+bench-throughput: setup
+	$(PY) -m dfl.bench.throughput --topology gaia --rounds 30 --out bench/throughput.json
+
+bench-scale: setup
+	$(PY) -m dfl.bench.scale --topologies gaia,nws,geant --out bench/scale.json
 
 clean:
 	rm -rf .venv .pytest_cache .hypothesis

@@ -20,36 +20,22 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from dfl import delay, overlay, topology
+from dfl.bench.common import column, federation, silo_rows, synth_sets
 from dfl.errors import run_cli
-from dfl.runlog import read_jsonl
-
-REPO = Path(__file__).resolve().parents[3]
 
 
 def run_federation(topo_name: str, design: str, rounds: int, data_root: Path, run_dir: Path, input_size: int,
                    model: str, frames: int) -> None:
-    n = topology.load(topo_name).num_silos
-    sets = {"topology.name": topo_name, "topology.overlay": design, "links.mode": "emulate",
-            "links.compute_ms": "null", "model.name": model, "data.root": str(data_root),
-            "data.input_size": input_size, "data.synth_frames": frames, "data.synth_test_frames": 64,
-            "train.rounds": rounds, "eval.every": rounds, "eval.max_frames": 64, "checkpoint.every": 0,
-            "output.dir": str(run_dir), "output.log_every": 0}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m",
-           "dfl.silo", "--config", str(REPO / "launch" / "demo.yaml")]
-    for k, v in sets.items():
-        cmd += ["--set", f"{k}={v}"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    if proc.returncode != 0:
-        lines = [line for line in proc.stderr.splitlines() if "error" in line.lower()]
-        raise RuntimeError(f"{design}: federation failed: {' | '.join(lines[:3]) or proc.stderr[-500:]}")
+    sets = {"topology.overlay": design, "links.mode": "emulate", "links.compute_ms": "null", "model.name": model,
+            **synth_sets(data_root, input_size=input_size, frames=frames, test_frames=64),
+            "train.rounds": rounds, "eval.every": rounds, "eval.max_frames": 64, "checkpoint.every": 0}
+    federation(topo_name, sets, run_dir)
 
 
 def per_round(values: np.ndarray, warmup: int) -> float:
@@ -60,9 +46,8 @@ def per_round(values: np.ndarray, warmup: int) -> float:
 
 def analyse(run_dir: Path, topo_name: str, design: str, warmup: int, model: str, input_size: int) -> dict:
     topo = topology.load(topo_name)
-    rows = [read_jsonl(run_dir / "silos" / f"silo_{r:02d}.jsonl") for r in range(topo.num_silos)]
-    wall = np.array([[x["wall_s"] for x in silo] for silo in rows])
-    emulated = np.array([[x["emulated_s"] for x in silo] for silo in rows])
+    rows = silo_rows(run_dir)
+    wall, emulated = column(rows, "wall_s"), column(rows, "emulated_s")
     compute_wall_ms = np.array([np.mean([x["compute_wall_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
     compute_cpu_ms = np.array([np.mean([x["compute_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
     bits = overlay.message_bits(model, input_size)

@@ -15,37 +15,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from dfl import topology
-from dfl.errors import DflError, run_cli
-
-REPO = Path(__file__).resolve().parents[3]
+from dfl.bench.common import federation, synth_sets
+from dfl.errors import run_cli
 
 
 def run_scale(topo_name: str, *, rounds: int, input_size: int, data_dir: Path, run_dir: Path) -> dict:
     n = topology.load(topo_name).num_silos
-    sets = {"topology.name": topo_name, "topology.overlay": "ring", "links.mode": "none", "model.name": "dronet",
-            "data.root": str(data_dir / f"synth-{input_size}-{n}"), "data.input_size": input_size,
-            "data.synth_frames": 16, "data.synth_test_frames": 32, "train.rounds": rounds, "train.batch_size": 8,
-            "eval.every": rounds, "checkpoint.every": 0, "comm.timeout_s": 120, "output.dir": str(run_dir)}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m",
-           "dfl.silo", "--config", str(REPO / "launch" / "demo.yaml")]
-    for k, v in sets.items():
-        cmd += ["--set", f"{k}={v}"]
-    t0 = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True,
-                          env={**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"})
-    seconds = time.monotonic() - t0
-    if proc.returncode != 0:
-        lines = [line for line in proc.stderr.splitlines() if "error" in line.lower()]
-        raise DflError(f"{topo_name}: federation failed: {lines[0] if lines else proc.stderr[-300:]}")
+    sets = {"topology.overlay": "ring", "links.mode": "none", "model.name": "dronet",
+            **synth_sets(data_dir / f"synth-{input_size}-{n}", input_size=input_size, frames=16, test_frames=32),
+            "train.rounds": rounds, "train.batch_size": 8, "eval.every": rounds, "checkpoint.every": 0,
+            "comm.timeout_s": 120}
+    seconds = federation(topo_name, sets, run_dir)
     reports = [json.loads((run_dir / "silos" / f"silo_{r:02d}.process.json").read_text()) for r in range(n)]
     startup = np.array([r["startup_s"] for r in reports])
     rss = np.array([r["peak_rss_mb"] for r in reports])

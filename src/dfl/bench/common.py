@@ -1,0 +1,51 @@
+"""Shared pieces of the benchmarks: start a federation, read what it wrote."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dfl import topology
+from dfl.errors import DflError
+from dfl.runlog import read_jsonl
+
+REPO = Path(__file__).resolve().parents[3]
+BASE_CONFIG = REPO / "launch" / "demo.yaml"
+
+
+def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl") -> float:
+    """Train one federation on this machine (``dfl.silo``, or ``dfl.sfl`` with a server) and
+    return the seconds the whole launch took. ``sets`` are config overrides."""
+    n = topology.load(topo_name).num_silos + (1 if method == "sfl" else 0)
+    module = "dfl.sfl" if method == "sfl" else "dfl.silo"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m", module,
+           "--config", str(BASE_CONFIG)]
+    for k, v in {"topology.name": topo_name, "output.dir": str(run_dir), "output.log_every": 0, **sets}.items():
+        cmd += ["--set", f"{k}={v}"]
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"})
+    if proc.returncode != 0:
+        lines = [line for line in proc.stderr.splitlines() if "error" in line.lower()]
+        raise DflError(f"{topo_name} {method}: federation failed: {lines[0] if lines else proc.stderr[-300:]}")
+    return time.monotonic() - t0
+
+
+def silo_rows(run_dir: Path) -> list[list[dict]]:
+    """Each silo's per-round rows, in silo order."""
+    return [read_jsonl(p) for p in sorted((Path(run_dir) / "silos").glob("silo_*.jsonl"))]
+
+
+def column(rows: list[list[dict]], key: str) -> np.ndarray:
+    """``key`` as a (silos, rounds) array."""
+    return np.array([[r[key] for r in silo] for silo in rows])
+
+
+def synth_sets(root: Path, *, input_size: int, frames: int, test_frames: int = 200) -> dict:
+    return {"data.format": "synth", "data.root": str(root), "data.input_size": input_size,
+            "data.synth_frames": frames, "data.synth_test_frames": test_frames}

@@ -1,0 +1,72 @@
+"""Collect the benchmark results into one markdown report.
+
+    python -m dfl.bench.report bench/          # writes bench/results.md
+
+Reads what ``make bench`` leaves in the folder (``convergence/convergence.json``,
+``links-*.json``, ``comm.json``, ``throughput.json``, ``scale.json``); a missing
+file is noted, not fatal. Every number in the report comes from those files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from dfl.bench import comm, convergence, links, scale
+from dfl.errors import DflError, run_cli
+
+
+def _load(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def build_report(folder: Path) -> str:
+    parts = [f"# dfl benchmarks\n\nMachine: {os.cpu_count()} cores. Commands: `make bench` "
+             "(each section names its own command).\n"]
+    conv = _load(folder / "convergence" / "convergence.json")
+    parts.append("## Wall-clock convergence\n\n`python -m dfl.bench.convergence --out bench/convergence`\n")
+    if conv:
+        s = conv["summary"]
+        parts.append(f"FADNet {s['input_size']}x{s['input_size']}, {s['rounds']} rounds, {s['cores']} cores.\n\n"
+                     + convergence.format_summary(s) + "\n\n![convergence](convergence/convergence.png)\n")
+    else:
+        parts.append("(not run)\n")
+    link_files = sorted(folder.glob("links-*.json"))
+    parts.append("## Emulation fidelity\n\n`python -m dfl.bench.links --topology T --designs ring,mst,mbst,star,complete`\n")
+    rows = [r for f in link_files for r in json.loads(f.read_text())]
+    parts.append((links.format_rows(rows) if rows else "(not run)") + "\n")
+    for name, title, module in (("comm.json", "Runtime overhead", comm), ("scale.json", "Memory and scale", scale)):
+        data = _load(folder / name)
+        parts.append(f"## {title}\n\n`python -m dfl.bench.{module.__name__.rsplit('.', 1)[1]}`\n")
+        parts.append((module.format_rows(data) if data else "(not run)") + "\n")
+    tp = _load(folder / "throughput.json")
+    parts.append("## Throughput against a one-process simulation\n\n`python -m dfl.bench.throughput`\n")
+    if tp:
+        parts.append(f"{tp['model']} {tp['input_size']}x{tp['input_size']}, batch {tp['batch_size']}, {tp['silos']} silos, "
+                     f"{tp['rounds']} rounds, {tp['cores']} cores.\n\n| runtime | samples/s |\n|---|---:|\n"
+                     f"| one-process simulation ({tp['simulation_threads']} threads) | "
+                     f"{tp['simulation_samples_per_s']:.0f} |\n| dfl, one process per silo | {tp['dfl_samples_per_s']:.0f} |\n"
+                     f"\nRatio dfl / simulation: **{tp['ratio']:.2f}**\n")
+    else:
+        parts.append("(not run)\n")
+    return "\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dfl.bench.report", description=__doc__.splitlines()[0])
+    parser.add_argument("folder", type=Path)
+    args = parser.parse_args(argv)
+    if not args.folder.is_dir():
+        raise DflError(f"{args.folder}: no such benchmark folder")
+    text = build_report(args.folder)
+    tmp = args.folder / ".results.md.tmp"
+    tmp.write_text(text)
+    os.replace(tmp, args.folder / "results.md")
+    print(f"wrote {args.folder / 'results.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,39 @@
+"""The benchmark report is assembled from the result files, number for number."""
+
+from __future__ import annotations
+
+import json
+
+from dfl.bench import convergence
+from dfl.bench.report import build_report
+
+
+def test_report_quotes_the_result_files(tmp_path):
+    curves = {
+        "DFL gaia": [{"round": 9, "rmse": 0.20, "emulated_s": 1.0, "wall_s": 5.0},
+                     {"round": 19, "rmse": 0.15, "emulated_s": 2.0, "wall_s": 10.0}],
+        "DFL nws": [{"round": 9, "rmse": 0.18, "emulated_s": 0.8, "wall_s": 8.0},
+                    {"round": 19, "rmse": 0.14, "emulated_s": 1.6, "wall_s": 16.0}],
+        "SFL gaia": [{"round": 9, "rmse": 0.22, "emulated_s": 3.0, "wall_s": 6.0},
+                     {"round": 19, "rmse": 0.17, "emulated_s": 6.0, "wall_s": 12.0}],
+    }
+    summary = convergence.summarise(curves, None)
+    assert summary["target_rmse"] == 0.17
+    assert summary["runs"]["DFL gaia"]["emulated_to_target_s"] == 2.0
+    assert summary["runs"]["DFL gaia"]["dfl_over_sfl_emulated"] == 2.0 / 6.0
+    assert summary["runs"]["DFL nws"]["rounds_per_emulated_s"] == 20 / 1.6
+    summary.update(cores=2, rounds=20, input_size=64, model="fadnet")
+    (tmp_path / "convergence").mkdir()
+    (tmp_path / "convergence" / "convergence.json").write_text(json.dumps({"summary": summary, "curves": curves}))
+    (tmp_path / "throughput.json").write_text(json.dumps({
+        "model": "fadnet", "input_size": 64, "batch_size": 32, "silos": 11, "rounds": 30, "cores": 2,
+        "simulation_threads": 2, "simulation_samples_per_s": 400.0, "dfl_samples_per_s": 500.0, "ratio": 1.25}))
+    (tmp_path / "scale.json").write_text(json.dumps([{
+        "topology": "geant", "silos": 40, "total_s": 120.0, "startup_max_s": 80.0, "startup_mean_s": 70.0,
+        "startup_per_silo_s": 2.0, "rss_mean_mb": 300.0, "rss_max_mb": 320.0, "rss_total_mb": 12288.0}]))
+    text = build_report(tmp_path)
+    assert "| DFL gaia | 0.1500 | 2.0 | 10.0 | 10.00 | 0.33 |" in text
+    assert "| SFL gaia | 0.1700 | 6.0 | 12.0 | 3.33 |  |" in text
+    assert "Ratio dfl / simulation: **1.25**" in text
+    assert "| geant | 40 | 80.0 | 2.00 | 300 / 320 | 12.0 | 120 |" in text
+    assert "## Runtime overhead" in text and "(not run)" in text  # comm.json is missing
