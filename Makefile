@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast demo gaia nws sfl table overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
+.PHONY: setup test test-fast faults demo gaia nws sfl table overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
 
 setup: $(STAMP)
 
@@ -22,6 +22,10 @@ test: setup
 ## unit tests only: no torchrun runs
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"
+
+## fault drills on real torchrun runs: SIGKILL + resume, --max-restarts, SIGSTOP, poisoned messages
+faults: setup
+	$(PY) -m pytest -q tests/faults tests/test_dpasgd.py -k "faults or poisoned"
 
 ## 11 silos on gaia, 64x64 synthetic frames, a few minutes on 2 cores
 demo: setup

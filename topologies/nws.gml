@@ -106,8 +106,8 @@ graph [
   node [
     id 17
     label "San Jos&#233;"
-    lat 37.34
-    lon -121.89
+    lat 9.93
+    lon -84.08
   ]
   node [
     id 18
