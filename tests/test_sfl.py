@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from dfl import delay, overlay, topology
-from dfl.data import Frames
 from dfl.dpasgd import LocalTrainer
 from dfl.flat import flatten_into, message_numel
 from dfl.models import build, count_parameters
@@ -22,7 +21,7 @@ ROUNDS = 6
 
 @pytest.fixture(scope="module")
 def synth4(tmp_path_factory):
-    from dfl.data import load_frames, synth
+    from dfl.data import synth
 
     root = tmp_path_factory.mktemp("synth4") / "synth-32-4"
     synth.generate(root, silos=4, frames=48, size=32, seed=0, test_frames=32)

@@ -143,7 +143,7 @@ def table(args: argparse.Namespace) -> int:
                   "rmse": results[(m, "dfl", t)]["rmse"], "emulated_s": results[(m, "dfl", t)]["emulated_s"],
                   "cycle_time_ms": results[(m, "dfl", t)]["cycle_time_ms"]}
                  for m in models for t in topologies if "dfl" in methods]
-    dataset = f"{args.format} {Path(args.data).name}"
+    dataset = f"{Path(args.data).name} ({args.format})"
     budget = (f"{args.rounds} rounds x {base.train.local_steps} local steps x batch {base.train.batch_size} "
               f"(CLL: the same sample-gradient count), input {args.input_size}x{args.input_size}, {Path(main_topo).stem}")
     text = render(rows, topo_rows, dataset, budget)

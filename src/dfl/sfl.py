@@ -31,7 +31,7 @@ import torch
 import torch.distributed as dist
 
 from dfl import config, mixing, overlay, topology
-from dfl.comm import PeerFailure, gloo_reason, problem_with, wait_for
+from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError
