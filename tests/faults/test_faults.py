@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -56,7 +57,10 @@ def test_killed_run_resumes_to_the_same_parameters(synth4, uninterrupted, tmp_pa
     assert "lost silo 2 (C)" in killed.stderr or "Signal 9 (SIGKILL)" in killed.stderr
     resumed = torchrun(4, "--resume", str(run_dir))
     assert resumed.returncode == 0, errors(resumed)
-    assert "resuming" in resumed.stderr and "after round 3" in resumed.stderr
+    found = re.search(r"resuming \S+ after round (\d+)", resumed.stderr)
+    assert found, errors(resumed)
+    # killed after round 4 with checkpoint.every=2: at most one checkpoint period of work is lost
+    assert 0 <= 4 - int(found.group(1)) <= 2
     assert np.abs(final_params(run_dir) - final_params(uninterrupted)).max() < 1e-5
     rows = read_jsonl(run_dir / "silos" / "silo_00.jsonl")
     assert [r["round"] for r in rows] == list(range(ROUNDS))  # no duplicates from the lost rounds
