@@ -154,7 +154,7 @@ def test_nan_angle(hmb, capsys):
 def test_empty_silo_after_partition():
     from dfl.data import load_frames, partition
 
-    frames = load_frames(HMB, fmt="dronet", size=(32, 32))
+    frames = load_frames(HMB, fmt="dronet", size=(32, 32), cache=False)  # leave the fixture as it is
     with pytest.raises(DflError, match="1 sequences cannot fill 2 silos"):
         partition(frames, 2, method="by_sequence")
     with pytest.raises(DflError, match=r"silo \d+ gets no frames"):

@@ -83,6 +83,7 @@ class DataConfig:
     synth_frames: int = 500  # frames per silo when format is synth and the set is generated
     synth_test_frames: int = 600
     synth_seed: int = 0
+    synth_sequences: int | None = None  # sequences to generate; None = one per silo
 
     def __post_init__(self) -> None:
         _choice("data.format", self.format, ("synth", "dronet", "npz", "sim"))
@@ -93,6 +94,8 @@ class DataConfig:
             raise DflError(f"data.input_size must be >= 16, got {self.input_size}")
         for key in ("synth_frames", "synth_test_frames"):
             _positive(f"data.{key}", getattr(self, key))
+        if self.synth_sequences is not None:
+            _positive("data.synth_sequences", self.synth_sequences)
 
 
 @dataclass(frozen=True, kw_only=True)

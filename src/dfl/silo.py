@@ -84,8 +84,8 @@ def prepare_data(cfg: config.Config, num_silos: int) -> None:
     if cfg.data.format == "synth":
         from dfl.data import synth
 
-        synth.generate(synth_root(cfg), silos=num_silos, frames=cfg.data.synth_frames, size=cfg.data.input_size,
-                       seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
+        synth.generate(synth_root(cfg), silos=cfg.data.synth_sequences or num_silos, frames=cfg.data.synth_frames,
+                       size=cfg.data.input_size, seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
     read_split(cfg, cfg.data.train)
     read_split(cfg, cfg.data.test)
 
@@ -124,7 +124,8 @@ class Silo:
                              local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
                              access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
         self.overlay = overlay.build(cfg.topology.overlay, topo, params)
-        self.cycle_ms = overlay.round_ms(self.overlay)
+        # DPASGD follows the max-plus recursion on every design (the star too): Karp's cycle time
+        self.cycle_ms = overlay.cycle_time(self.overlay).ms
         self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
         self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
                          "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,

@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     sets = {"model.name": "fadnet", "topology.overlay": "ring", "links.mode": "emulate", "links.compute_ms": "null",
             **synth_sets(data, input_size=args.input_size, frames=args.frames, test_frames=400),
+            "data.synth_sequences": 22,
             "train.rounds": args.rounds, "eval.every": args.eval_every, "checkpoint.every": 0}
     curves = {}
     for method, topo, kind in RUNS:

@@ -54,7 +54,8 @@ def analyse(run_dir: Path, topo_name: str, design: str, warmup: int, model: str,
 
     def predicted(compute_ms: np.ndarray) -> float:
         params = delay.DelayParams(model_bits=bits, compute_ms=tuple(compute_ms.tolist()))
-        return overlay.round_ms(overlay.build(design, topo, params))
+        # DFL on any design, the star included, follows the max-plus recursion: Karp's cycle time
+        return overlay.cycle_time(overlay.build(design, topo, params)).ms
 
     # the overlay is chosen with compute 0, as the silos do when they measure it
     wall_ms = np.mean([per_round(w, warmup) for w in wall]) * 1e3
