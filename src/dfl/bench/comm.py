@@ -13,15 +13,13 @@ neighbours that are still computing, so it is an upper bound on gloo's cost.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from dfl import topology
-from dfl.bench.common import column, federation, silo_rows, synth_sets
+from dfl.bench.common import column, federation, report, silo_rows, synth_sets
 from dfl.errors import run_cli
 
 
@@ -67,11 +65,8 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(measure(topo, design, rounds=args.rounds, input_size=args.input_size,
                                     data=Path(tmp) / f"synth-{n}", run_dir=Path(tmp) / f"run-{topo}-{design}"))
                 print(format_rows(rows[-1:]).splitlines()[-1], flush=True)
-    print(f"\n{os.cpu_count()} cores; FADNet at {args.input_size}x{args.input_size}, links off, {args.rounds} rounds\n")
-    print(format_rows(rows))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=2))
+    report(rows, format_rows, f"FADNet at {args.input_size}x{args.input_size}, links off, {args.rounds} rounds",
+           args.out)
     return 0
 
 

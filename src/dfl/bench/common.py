@@ -49,3 +49,14 @@ def column(rows: list[list[dict]], key: str) -> np.ndarray:
 def synth_sets(root: Path, *, input_size: int, frames: int, test_frames: int = 200) -> dict:
     return {"data.format": "synth", "data.root": str(root), "data.input_size": input_size,
             "data.synth_frames": frames, "data.synth_test_frames": test_frames}
+
+
+def report(rows: list[dict], format_rows, heading: str, out: Path | None) -> None:
+    """Print the result table under a line naming the machine, and save the rows as JSON."""
+    import json
+
+    print(f"\n{os.cpu_count()} cores; {heading}\n")
+    print(format_rows(rows))
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(rows, indent=2))

@@ -18,15 +18,13 @@ layer delays messages as the ``d_o`` model says.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from dfl import delay, overlay, topology
-from dfl.bench.common import column, federation, silo_rows, synth_sets
+from dfl.bench.common import column, federation, report, silo_rows, synth_sets
 from dfl.errors import run_cli
 
 
@@ -100,12 +98,8 @@ def main(argv: list[str] | None = None) -> int:
                            args.frames)
             rows.append(analyse(run_dir, args.topology, design, args.warmup, args.model, args.input_size))
             print(format_rows(rows[-1:]).splitlines()[-1], flush=True)
-    print(f"\n{os.cpu_count()} cores; {args.topology}, {args.model} at {args.input_size}x{args.input_size}, "
-          f"{args.rounds} rounds, first {args.warmup} skipped\n")
-    print(format_rows(rows))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=2))
+    report(rows, format_rows, f"{args.topology}, {args.model} at {args.input_size}x{args.input_size}, "
+           f"{args.rounds} rounds, first {args.warmup} skipped", args.out)
     return 0
 
 

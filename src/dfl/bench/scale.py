@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from dfl import topology
-from dfl.bench.common import federation, synth_sets
+from dfl.bench.common import federation, report, synth_sets
 from dfl.errors import run_cli
 
 
@@ -63,11 +62,8 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(run_scale(name, rounds=args.rounds, input_size=args.input_size, data_dir=Path(tmp),
                                   run_dir=Path(tmp) / f"run-{name}"))
             print(format_rows(rows[-1:]).splitlines()[-1], flush=True)
-    print(f"\n{os.cpu_count()} cores; DroNet {args.input_size}x{args.input_size}, {args.rounds} rounds, links off\n")
-    print(format_rows(rows))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(rows, indent=2))
+    report(rows, format_rows, f"DroNet {args.input_size}x{args.input_size}, {args.rounds} rounds, links off",
+           args.out)
     return 0
 
 
