@@ -12,6 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 
 REPO = Path(__file__).resolve().parents[1]
+SQUARE = REPO / "tests" / "data" / "square.gml"  # a 4-silo topology for quick federations
 
 
 @pytest.fixture(scope="session")
@@ -21,6 +22,16 @@ def synth11(tmp_path_factory) -> Path:
 
     root = tmp_path_factory.mktemp("synth") / "synth-32-11"
     synth.generate(root, silos=11, frames=48, size=32, seed=0, test_frames=64)
+    return root
+
+
+@pytest.fixture(scope="session")
+def synth4(tmp_path_factory) -> Path:
+    """4 silos x 48 frames of 32x32 synthetic driving, plus 32 test frames (for SQUARE)."""
+    from dfl.data import synth
+
+    root = tmp_path_factory.mktemp("synth4") / "synth-32-4"
+    synth.generate(root, silos=4, frames=48, size=32, seed=0, test_frames=32)
     return root
 
 

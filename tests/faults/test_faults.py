@@ -11,21 +11,11 @@ import torch
 
 from dfl.runlog import read_jsonl
 
-from conftest import REPO, errors, torchrun
+from conftest import REPO, SQUARE, errors, torchrun
 
 pytestmark = pytest.mark.slow
 
-SQUARE = REPO / "tests" / "data" / "square.gml"
 ROUNDS = 8
-
-
-@pytest.fixture(scope="module")
-def synth4(tmp_path_factory):
-    from dfl.data import synth
-
-    root = tmp_path_factory.mktemp("synth4") / "synth-32-4"
-    synth.generate(root, silos=4, frames=48, size=32, seed=0, test_frames=32)
-    return root
 
 
 def square_args(root, run_dir, *more):
