@@ -79,3 +79,15 @@ def test_silo_outside_torchrun_is_a_clear_error():
     proc = subprocess.run([sys.executable, "-m", "dfl.silo", "--config", str(REPO / "launch" / "demo.yaml")],
                           capture_output=True, text=True, env={"PATH": "/usr/bin:/bin"})
     assert proc.returncode == 2 and "runs under torchrun" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_installed_dfl_command_gives_one_line_errors():
+    import shutil
+
+    exe = shutil.which("dfl", path=str(REPO / ".venv" / "bin")) or shutil.which("dfl")
+    if exe is None:
+        pytest.skip("the dfl console script is not installed")
+    proc = subprocess.run([exe, "run", str(REPO / "launch" / "demo.yaml"), "--set", "train.rounds=0"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().endswith("train.rounds must be > 0, got 0") and "Traceback" not in proc.stderr

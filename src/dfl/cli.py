@@ -83,5 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     return run(args)
 
 
-if __name__ == "__main__":
+def entry() -> None:
+    """The installed ``dfl`` command: user errors are one line and exit code 2."""
     run_cli(main)
+
+
+if __name__ == "__main__":
+    entry()
