@@ -109,7 +109,6 @@ class Mixer:
         self._pending: dict[int, dist.Work] = {}
         self._pending_round: int | None = None
         self._bad_streak = {j: 0 for j in view.in_weights}
-        self.rejected_total = 0
 
     def _post_receives(self, round: int) -> None:
         box = self._inbox[round % 2]
@@ -163,7 +162,6 @@ class Mixer:
             if self._bad_streak[j] >= self.max_bad_messages:
                 raise PeerFailure(f"{view.name(view.rank)}: {self._bad_streak[j]} bad messages in a row "
                                   f"from {view.name(j)} (last in round {round}: {problem})")
-        self.rejected_total += stats.rejected
 
         stats.link_s = self.links.deliver(stamps)
         stats.wait_s = time.monotonic() - t0
@@ -175,8 +173,3 @@ class Mixer:
             for j, weight in accepted.items():
                 msg.params.add_(box[j].params, alpha=weight)
         return stats
-
-    def close(self) -> None:
-        """Drop receives posted for a round that will not come (used on shutdown)."""
-        self._pending = {}
-        self._pending_round = None
