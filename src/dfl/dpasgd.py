@@ -72,7 +72,7 @@ class LocalTrainer:
 
     def __init__(self, model: nn.Module, frames: Frames, *, batch_size: int, lr: float, seed: int) -> None:
         self.model = model
-        self.images = torch.from_numpy(np.ascontiguousarray(frames.images))
+        self.images = torch.from_numpy(np.require(frames.images, requirements=["C", "W"]))  # own, writable copy
         self.angles = torch.from_numpy(np.ascontiguousarray(frames.angles))
         self.sampler = MinibatchSampler(len(frames), batch_size, seed)
         self.optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)

@@ -28,9 +28,9 @@ def predict(model: nn.Module, frames: Frames, batch_size: int = 256) -> np.ndarr
     """Steering predictions of ``model`` (in eval mode) for every frame."""
     model.eval()
     out = []
-    images = torch.from_numpy(np.ascontiguousarray(frames.images))
     for start in range(0, len(frames), batch_size):
-        out.append(model(to_float(images[start : start + batch_size])).reshape(-1))
+        batch = torch.from_numpy(np.array(frames.images[start : start + batch_size]))  # frames may be a read-only map
+        out.append(model(to_float(batch)).reshape(-1))
     return torch.cat(out).numpy()
 
 

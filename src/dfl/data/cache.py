@@ -47,7 +47,8 @@ def load(cache_dir: Path, key: str) -> tuple[np.ndarray, np.ndarray | None] | No
     if not images_file.is_file():
         return None
     try:
-        images = np.load(images_file, allow_pickle=False)
+        # Mapped, not read: a silo that keeps 1/N of the frames copies only its share.
+        images = np.load(images_file, allow_pickle=False, mmap_mode="r")
         kept_file = images_file.with_suffix(".kept.npy")
         kept = np.load(kept_file, allow_pickle=False) if kept_file.is_file() else None
     except (OSError, ValueError) as exc:
