@@ -10,6 +10,8 @@ from dfl import delay, mixing, overlay, topology
 from dfl.comm import Mixer
 from dfl.data import Frames
 from dfl.dpasgd import LocalTrainer, MinibatchSampler, run
+from dfl.optim import Schedule
+from dfl.simulate import mix_
 from dfl.flat import FlatMessage, flatten_into
 from dfl.links import LinkLayer
 from dfl.models import build
@@ -36,64 +38,67 @@ def build_overlay(design: str):
     return g, mixing.consensus_matrix(g)
 
 
-def make_trainer(rank: int, local_steps_seed: int = SEED):
+#: (design, local steps, algorithm, norm, augmentation) of each parity case.
+CASES = [("ring", 1, "adam", "batch", False), ("mst", 2, "adam", "batch", False), ("complete", 1, "adam", "batch", False),
+         ("ring", 2, "qgm", "local", True), ("mst", 1, "gt", "batch", False), ("ring", 1, "sgd", "group", True)]
+LR = {"adam": 1e-3, "sgd": 1e-3, "qgm": 1e-3, "gt": 1e-3}
+
+
+def make_trainer(rank: int, algorithm: str = "adam", norm: str = "batch", aug: bool = False):
     torch.manual_seed(SEED)
-    model = build("dronet", SHAPE)
-    msg = flatten_into(model)
-    trainer = LocalTrainer(model, fake_frames(rank), batch_size=8, lr=1e-3, seed=SEED * 1000 + rank)
+    model = build("dronet", SHAPE, norm)
+    msg = flatten_into(model, copies=2 if algorithm == "gt" else 1)
+    augment = {"flip": True, "shift": 0.1, "shift_angle": 0.5, "brightness": 0.2} if aug else None
+    trainer = LocalTrainer(model, fake_frames(rank), batch_size=8, lr=Schedule(LR[algorithm], 40, 0.1, "cosine"),
+                           seed=SEED * 1000 + rank, algorithm=algorithm, message=msg, augment=augment)
     return trainer, msg
 
 
-def silo_worker(rank, world, design, local_steps, out_dir):
+def silo_worker(rank, world, design, local_steps, algorithm, norm, aug, out_dir):
     g, a = build_overlay(design)
     view = mixing.OverlayView.for_rank(g, a, rank)
-    trainer, msg = make_trainer(rank)
+    trainer, msg = make_trainer(rank, algorithm, norm, aug)
     links = LinkLayer(view, emulate=False, compute_ms=1.0)
     mixer = Mixer(view, msg, links, timeout_s=30)
     run(trainer, mixer, links, local_steps=local_steps, start_round=0, rounds=ROUNDS, after_round=lambda r: None)
-    torch.save(msg.params.clone(), Path(out_dir) / f"params_{rank}.pt")
+    torch.save(msg.payload.clone(), Path(out_dir) / f"params_{rank}.pt")
 
 
-def a_times_x(a: np.ndarray, x: torch.Tensor) -> torch.Tensor:
-    """``A @ X`` in float32, summing in the order a silo does (self, then in-neighbours
-    by rank): Adam amplifies rounding differences, so the reference must round alike."""
-    out = torch.empty_like(x)
-    for i in range(len(a)):
-        row = x[i] * float(a[i, i])
-        for j in range(len(a)):
-            if j != i and a[i, j] > 0:
-                row.add_(x[j], alpha=float(a[i, j]))
-        out[i] = row
-    assert torch.allclose(out.double(), torch.from_numpy(a) @ x.double(), atol=1e-5)
-    return out
-
-
-def simulate(design: str, local_steps: int) -> np.ndarray:
+def simulate(design: str, local_steps: int, algorithm: str = "adam", norm: str = "batch",
+             aug: bool = False) -> np.ndarray:
+    """The one-process simulation (``dfl.simulate.mix_``) of the same silos."""
     torch.set_num_threads(1)  # as in every silo: a different kernel split rounds differently
     g, a = build_overlay(design)
-    silos = [make_trainer(r) for r in range(4)]
+    views = [mixing.OverlayView.for_rank(g, a, r) for r in range(4)]
+    silos = [make_trainer(r, algorithm, norm, aug) for r in range(4)]
     for _ in range(ROUNDS):
         for trainer, _msg in silos:
+            trainer.begin_round()
             for _ in range(local_steps):
                 trainer.step()
-        x = torch.stack([msg.params for _, msg in silos])
-        mixed = a_times_x(a, x)
-        with torch.no_grad():
-            for (_, msg), row in zip(silos, mixed):
-                msg.params.copy_(row)
-    return torch.stack([msg.params for _, msg in silos]).numpy()
+        before = torch.stack([msg.payload.clone() for _, msg in silos])
+        mix_(views, [msg for _, msg in silos])
+        after = torch.stack([msg.payload for _, msg in silos])
+        assert torch.allclose(after.double(), torch.from_numpy(a) @ before.double(), atol=1e-5)  # it is X <- A X
+        for trainer, _msg in silos:
+            trainer.end_round()
+    return torch.stack([msg.payload for _, msg in silos]).numpy()
 
 
-@pytest.mark.parametrize("design, local_steps", [("ring", 1), ("mst", 2), ("complete", 1)])
-def test_processes_equal_one_process_simulation(tmp_path, design, local_steps):
-    spawn(silo_worker, 4, design, local_steps, str(tmp_path))
+@pytest.mark.parametrize("design, local_steps, algorithm, norm, aug", CASES)
+def test_processes_equal_one_process_simulation(tmp_path, design, local_steps, algorithm, norm, aug):
+    spawn(silo_worker, 4, design, local_steps, algorithm, norm, aug, str(tmp_path))
     got = np.stack([torch.load(tmp_path / f"params_{r}.pt").numpy() for r in range(4)])
-    want = simulate(design, local_steps)
+    want = simulate(design, local_steps, algorithm, norm, aug)
     assert np.abs(got - want).max() < 1e-5
-    # and training did something: silos differ from the initial model and, for a
-    # connected overlay after mixing, from each other by less than from the start
-    init = make_trainer(0)[1].params.numpy()
-    assert np.abs(want - init).max() > 1e-3
+    # training did something, and mixing pulled the silos together: they differ from the
+    # initial model, and from each other by far less than each moved
+    init = make_trainer(0, algorithm, norm)[1].params.numpy()
+    n = init.size
+    moved = np.abs(want[:, :n] - init).max()
+    assert moved > 1e-3
+    spread = np.abs(want[:, :n] - want[:, :n].mean(axis=0)).max()
+    assert spread < moved
 
 
 def test_flat_message_params_are_views():

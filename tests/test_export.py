@@ -47,6 +47,7 @@ def test_roundtrip_restores_weights_meta_and_outputs(tmp_path: Path) -> None:
     loaded, meta = load_model(path)
     assert meta == {
         "model": "fadnet",
+        "norm": "batch",
         "input_shape": [1, 64, 64],
         "num_parameters": 309_030,
         "round": 7,
@@ -63,7 +64,7 @@ def test_roundtrip_restores_weights_meta_and_outputs(tmp_path: Path) -> None:
 def test_checkpoint_file_layout(tmp_path: Path) -> None:
     path, model = _save(tmp_path, "dronet")
     data = torch.load(path, weights_only=True)
-    assert set(data) == {"model", "input_shape", "num_parameters", "state_dict"}
+    assert set(data) == {"model", "norm", "input_shape", "num_parameters", "state_dict"}
     assert data["num_parameters"] == count_parameters(model) == 308_897
 
 

@@ -8,7 +8,9 @@ num_silos`` minibatches)::
 
     python -m dfl.cll --config launch/demo.yaml [--steps N] [--eval-every K] [--set key=value]
 
-Writes ``metrics.jsonl`` (step, epoch, RMSE, EVA, wall time), ``model.pt`` and
+Writes ``metrics.jsonl`` (step, epoch, RMSE, EVA, wall time, and as emulated
+time the CPU time of the steps so far, the clock federations are compared on),
+``model.pt`` and
 ``summary.json`` to ``output.dir`` (``runs/NAME-cll`` style paths are up to you).
 """
 
@@ -30,7 +32,7 @@ from dfl.errors import DflError, run_cli
 from dfl.evaluate import score
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
-from dfl.silo import prepare_data, read_split
+from dfl.silo import capped_test, prepare_data, read_split
 
 log = logging.getLogger("dfl.cll")
 
@@ -45,27 +47,28 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
     run_dir = Path(cfg.output.dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     prepare_data(cfg, num_silos)
-    train, test = read_split(cfg, cfg.data.train), read_split(cfg, cfg.data.test)
-    if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
-        test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
+    train, test = read_split(cfg, cfg.data.train), capped_test(cfg)
     config.dump(cfg, run_dir / "config.yaml")
 
     input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
     torch.manual_seed(cfg.train.seed)
-    model = build(cfg.model.name, input_shape)
-    trainer = LocalTrainer(model, train, batch_size=cfg.train.batch_size, lr=cfg.train.lr, seed=cfg.train.seed)
+    model = build(cfg.model.name, input_shape, cfg.model.norm)
+    trainer = LocalTrainer.from_config(model, train, cfg.train, seed=cfg.train.seed, total_steps=steps, federated=False)
     steps_per_epoch = max(1, len(train) // trainer.sampler.batch_size)
     eval_every = eval_every or max(1, steps // 10)
     sink = JsonlSink(run_dir / "metrics.jsonl")
     log.info("CLL: %s on %d pooled frames from %d silos, %d steps (%.1f epochs), eval every %d", cfg.model.name,
              len(train), num_silos, steps, steps / steps_per_epoch, eval_every)
-    t0, paused, losses, result = time.monotonic(), 0.0, [], {}
+    t0, paused, losses, result, cpu_s = time.monotonic(), 0.0, [], {}, 0.0
     for step in range(1, steps + 1):
+        c0 = time.process_time()
         losses.append(trainer.step())
+        cpu_s += time.process_time() - c0
         if step % eval_every == 0 or step == steps:
             e0 = time.monotonic()
+            # emulated: one central machine computing every step in turn (the silos' clock, no links)
             result = {"step": step, "epoch": step / steps_per_epoch, **score(model, test),
-                      "loss": float(np.mean(losses)), "wall_s": e0 - t0 - paused}
+                      "loss": float(np.mean(losses)), "wall_s": e0 - t0 - paused, "emulated_s": cpu_s}
             sink.write(result)
             losses = []
             log.info("step %d/%d  epoch %.2f  wall %.1f s  RMSE %.4f  EVA %.3f", step, steps, result["epoch"],

@@ -68,7 +68,7 @@ def problem_with(msg: FlatMessage, sender: int, round: int) -> str | None:
     head = msg.read_header()
     if int(head["round"]) != round or int(head["sender"]) != sender:
         return f"is for round {head['round']:.0f} from rank {head['sender']:.0f}"
-    if not torch.isfinite(msg.params).all():
+    if not torch.isfinite(msg.payload).all():
         return "holds non-finite values"
     if not math.isfinite(head["virtual_s"]) or msg.checksum() != int(head["crc32"]):
         return "fails its checksum"
@@ -89,6 +89,9 @@ class MixStats:
 class Mixer:
     """DPASGD's averaging step for one silo: ``theta_i <- sum_j A[i][j] theta_j``.
 
+    The whole payload is averaged: the parameters and, for gradient tracking,
+    the tracker that follows them.
+
     Args:
         view: This silo's overlay view (weights and neighbours).
         message: The flat buffer whose parameter part is the model.
@@ -105,7 +108,7 @@ class Mixer:
         self.timeout_s = timeout_s
         self.max_bad_messages = max_bad_messages
         n = message.num_params
-        self._inbox = [{j: FlatMessage(n) for j in view.in_weights} for _ in range(2)]
+        self._inbox = [{j: FlatMessage(n, copies=message.copies) for j in view.in_weights} for _ in range(2)]
         self._pending: dict[int, dist.Work] = {}
         self._pending_round: int | None = None
         self._bad_streak = {j: 0 for j in view.in_weights}
@@ -169,7 +172,7 @@ class Mixer:
         # A rejected neighbour's weight stays with this silo, so rows still sum to 1.
         own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
         with torch.no_grad():
-            msg.params.mul_(own)
+            msg.payload.mul_(own)
             for j, weight in accepted.items():
-                msg.params.add_(box[j].params, alpha=weight)
+                msg.payload.add_(box[j].payload, alpha=weight)
         return stats

@@ -63,9 +63,13 @@ class LinksConfig:
 @dataclass(frozen=True, kw_only=True)
 class ModelConfig:
     name: str = "fadnet"  # fadnet | dronet
+    # batch: BatchNorm, statistics recalibrated federatedly for evaluation;
+    # group: GroupNorm (no statistics); local: BatchNorm kept on each silo (FedBN)
+    norm: str = "batch"
 
     def __post_init__(self) -> None:
         _choice("model.name", self.name, ("fadnet", "dronet"))
+        _choice("model.norm", self.norm, ("batch", "group", "local"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -99,16 +103,49 @@ class DataConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class AugmentConfig:
+    """Training-time augmentation, the same in CLL, SFL and DFL (``dfl.data.augment``)."""
+
+    flip: bool = False  # mirror with the angle negated
+    brightness: float = 0.0  # +- fraction
+    contrast: float = 0.0  # +- fraction
+    shift: float = 0.0  # up to this fraction of the width, sideways
+    shift_angle: float = 0.0  # radians added per image width shifted right
+
+    def __post_init__(self) -> None:
+        for key in ("brightness", "contrast", "shift"):
+            value = getattr(self, key)
+            if not 0.0 <= value < 1.0:
+                raise DflError(f"train.augment.{key} must be in [0, 1), got {value}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class TrainConfig:
     rounds: int = 100
     local_steps: int = 1
     batch_size: int = 32
-    lr: float = 1e-3
+    algorithm: str = "adam"  # adam | sgd | qgm | gt (see dfl.optim)
+    lr: float = 1e-3  # peak learning rate
+    momentum: float = 0.9  # sgd, qgm and the local parameters of qgm/gt
+    optimizer_state: str = "local"  # adam: keep moments on the silo (local) or clear them each round (reset)
+    warmup: float = 0.0  # fraction of the run warming the learning rate up linearly
+    decay: str = "constant"  # constant | cosine
+    final_lr: float = 0.0  # fraction of lr left at the end of a cosine decay
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
         for key in ("rounds", "local_steps", "batch_size", "lr"):
             _positive(f"train.{key}", getattr(self, key))
+        _choice("train.algorithm", self.algorithm, ("adam", "sgd", "qgm", "gt"))
+        _choice("train.optimizer_state", self.optimizer_state, ("local", "reset"))
+        _choice("train.decay", self.decay, ("constant", "cosine"))
+        if not 0.0 <= self.momentum < 1.0:
+            raise DflError(f"train.momentum must be in [0, 1), got {self.momentum}")
+        if not 0.0 <= self.warmup < 1.0:
+            raise DflError(f"train.warmup must be in [0, 1), got {self.warmup}")
+        if not 0.0 <= self.final_lr <= 1.0:
+            raise DflError(f"train.final_lr must be in [0, 1], got {self.final_lr}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,9 +153,15 @@ class EvalConfig:
     every: int = 10  # evaluate the federated average every k rounds (and after the last)
     silos: list[int] | None = None  # silos with lambda_i = 1; None = all
     max_frames: int | None = None  # cap on test frames, for quick runs
+    # Which silo's domain each test frame belongs to, for the per-silo protocol:
+    # auto (synthetic sets know each frame's world; other sets have none), or
+    # a mapping from test sequence name to the training sequence of its domain.
+    domains: str | dict[str, str] = "auto"
 
     def __post_init__(self) -> None:
         _positive("eval.every", self.every)
+        if isinstance(self.domains, str) and self.domains not in ("auto", "none"):
+            raise DflError(f"eval.domains must be auto, none or a mapping, got {self.domains!r}")
         if self.silos is not None and not self.silos:
             raise DflError("eval.silos must list at least one silo, or be null for all")
         if self.silos is not None and len(set(self.silos)) != len(self.silos):
@@ -195,6 +238,11 @@ def _check_type(key: str, value, hint):
             except DflError as exc:
                 errors.append(exc)
         raise errors[0]
+    if origin is dict:
+        key_type, value_type = typing.get_args(hint)
+        if not isinstance(value, dict):
+            raise DflError(f"{key} must be a mapping, got {value!r}")
+        return {_check_type(f"{key}", k, key_type): _check_type(f"{key}.{k}", v, value_type) for k, v in value.items()}
     if origin is list:
         (item,) = typing.get_args(hint)
         if not isinstance(value, list):

@@ -2,8 +2,11 @@
 
 At silo i, round after round::
 
-    repeat s times:  theta_i <- theta_i - Adam(grad of the loss on a local minibatch)
+    repeat s times:  theta_i <- theta_i - step(grad of the loss on a local minibatch)
     theta_i <- A[i][i] theta_i + sum_{j in N_in(i)} A[i][j] theta_j
+
+The step is the local rule of ``train.algorithm`` (:mod:`dfl.optim`: Adam,
+SGD with momentum, quasi-global momentum, gradient tracking).
 
 :class:`LocalTrainer` is the first line (one silo's model, optimiser and
 minibatch stream, no communication); :func:`run` is the loop, and the second
@@ -14,6 +17,7 @@ simulation in the tests and benchmarks, so both follow identical local steps.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -22,7 +26,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from dfl.data import Frames, to_float
+from dfl.data import Frames, augment, to_float
+from dfl.flat import FlatMessage
+from dfl.optim import Schedule, make_rule
 
 log = logging.getLogger(__name__)
 
@@ -56,30 +62,58 @@ class MinibatchSampler:
 
 
 class LocalTrainer:
-    """One silo's local steps: its model, its Adam state, its frames, its randomness.
+    """One silo's local steps: its model, its update rule, its frames, its randomness.
 
     Dropout draws from a generator state private to the silo (swapped in around
-    each step), so several trainers in one process reproduce exactly what
-    separate silo processes do.
+    each step), and augmentation from another, so several trainers in one
+    process reproduce exactly what separate silo processes do.
 
     Args:
         model: The silo's model (its parameters may be views of a flat buffer).
         frames: The silo's training frames.
         batch_size: Minibatch size.
-        lr: Adam learning rate.
-        seed: Seeds the minibatch order and dropout; give each silo its own.
+        lr: Peak learning rate (a float, or a :class:`dfl.optim.Schedule`).
+        seed: Seeds the minibatch order, dropout and augmentation; give each silo its own.
+        algorithm: The local rule, one of :data:`dfl.optim.ALGORITHMS`.
+        message: The model's flat message (needed by ``qgm`` and ``gt``).
+        momentum: Heavy-ball momentum of ``sgd``, ``qgm`` and local parameters.
+        reset_state: ``adam``: clear the moments after every exchange.
+        augment: Keyword arguments of :func:`dfl.data.augment`, or None for none.
     """
 
-    def __init__(self, model: nn.Module, frames: Frames, *, batch_size: int, lr: float, seed: int) -> None:
+    def __init__(self, model: nn.Module, frames: Frames, *, batch_size: int, lr: float | Schedule, seed: int,
+                 algorithm: str = "adam", message: FlatMessage | None = None, momentum: float = 0.9,
+                 reset_state: bool = False, augment: dict | None = None) -> None:
         self.model = model
         self.images = torch.from_numpy(np.require(frames.images, requirements=["C", "W"]))  # own, writable copy
         self.angles = torch.from_numpy(np.ascontiguousarray(frames.angles))
         self.sampler = MinibatchSampler(len(frames), batch_size, seed)
-        self.optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
+        self.schedule = lr if isinstance(lr, Schedule) else Schedule(lr)
+        self.rule = make_rule(algorithm, model, message, momentum=momentum, reset_state=reset_state)
+        self.augment = {k: v for k, v in (augment or {}).items() if v} or None
+        self.augment_rng = torch.Generator().manual_seed(seed + 104_729)
+        self.steps = 0
         self.loss_fn = nn.MSELoss()
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed + 7_919)
             self._rng_state = torch.get_rng_state()
+
+    @classmethod
+    def from_config(cls, model: nn.Module, frames: Frames, train, *, seed: int, total_steps: int,
+                    message: FlatMessage | None = None, federated: bool = True) -> LocalTrainer:
+        """A trainer set up as ``train`` (a :class:`dfl.config.TrainConfig`) says.
+
+        Args:
+            total_steps: Local steps of the whole run (the schedule's length).
+            federated: False for CLL and SFL clients, where ``qgm`` and ``gt``
+                have no exchange to work with: they train with ``sgd`` there.
+        """
+        algorithm = train.algorithm if federated or train.algorithm in ("adam", "sgd") else "sgd"
+        schedule = Schedule(train.lr, total_steps=total_steps, warmup=train.warmup, decay=train.decay,
+                            final=train.final_lr)
+        return cls(model, frames, batch_size=train.batch_size, lr=schedule, seed=seed, algorithm=algorithm,
+                   message=message, momentum=train.momentum, reset_state=train.optimizer_state == "reset",
+                   augment=dataclasses.asdict(train.augment))
 
     @contextlib.contextmanager
     def _own_rng(self) -> Iterator[None]:
@@ -91,36 +125,57 @@ class LocalTrainer:
             self._rng_state = torch.get_rng_state()
             torch.set_rng_state(outer)
 
+    def begin_round(self) -> None:
+        self.rule.begin_round()
+
+    def end_round(self) -> None:
+        """After the exchange (the rule may look at the mixed parameters)."""
+        self.rule.end_round()
+
     def step(self) -> float:
         """One minibatch step; returns its loss."""
         idx = self.sampler.next()
         x = to_float(self.images[idx])
-        y = self.angles[idx].unsqueeze(1)
+        y = self.angles[idx]
+        if self.augment:
+            x, y = augment(x, y, self.augment_rng, **self.augment)
         self.model.train()
         with self._own_rng():
-            self.optimizer.zero_grad(set_to_none=True)
-            loss = self.loss_fn(self.model(x), y)
+            self.model.zero_grad(set_to_none=True)
+            loss = self.loss_fn(self.model(x), y.unsqueeze(1))
             loss.backward()
-            self.optimizer.step()
+            self.rule.step_(self.schedule.at(self.steps))
+        self.steps += 1
         return float(loss.detach())
 
     def state_dict(self) -> dict:
-        """Everything besides the parameters needed to continue bit for bit."""
+        """Everything besides the shared parameters needed to continue bit for bit."""
+        from dfl.flat import local_parameters
+
         return {
-            "optimizer": self.optimizer.state_dict(),
+            "rule": self.rule.state_dict(),
             "sampler": self.sampler.state_dict(),
             "rng": self._rng_state.clone(),
+            "augment_rng": self.augment_rng.get_state(),
+            "steps": self.steps,
             "buffers": {k: v.clone() for k, v in self.model.named_buffers()},
+            "local": [p.detach().clone() for p in local_parameters(self.model)],
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.optimizer.load_state_dict(state["optimizer"])
+        from dfl.flat import local_parameters
+
+        self.rule.load_state_dict(state["rule"])
         self.sampler.load_state_dict(state["sampler"])
         self._rng_state = state["rng"].clone()
+        self.augment_rng.set_state(state["augment_rng"])
+        self.steps = int(state["steps"])
         buffers = dict(self.model.named_buffers())
         with torch.no_grad():
             for k, v in state["buffers"].items():
                 buffers[k].copy_(v)
+            for p, v in zip(local_parameters(self.model), state["local"]):
+                p.copy_(v)
 
 
 @dataclass
@@ -153,10 +208,12 @@ def run(trainer: LocalTrainer, mixer, links, *, local_steps: int, start_round: i
     """
     for r in range(start_round, rounds):
         links.begin_compute()
+        trainer.begin_round()
         losses = [trainer.step() for _ in range(local_steps)]
         compute_s, compute_wall_s = links.end_compute(local_steps)
 
         stats = mixer.mix_(r, last=r == rounds - 1)
+        trainer.end_round()
 
         after_round(RoundResult(r, float(np.mean(losses)), compute_s, compute_wall_s, stats.wait_s, stats.link_s,
                                 stats.bytes_sent, stats.bytes_received, stats.rejected))

@@ -1,4 +1,4 @@
-"""Evaluating a federation: the averaged model on the test set.
+"""Evaluating a federation: the averaged model on the test set (the protocols are in ``dfl.protocols``).
 
 ``theta = sum(lambda_i theta_i) / sum(lambda_i)`` over the silos that take
 part (``lambda_i`` in {0, 1}). BatchNorm running statistics never cross the
@@ -40,26 +40,23 @@ def score(model: nn.Module, frames: Frames) -> dict[str, float]:
 
 
 @torch.no_grad()
-def federated_average(params: torch.Tensor, buffers: list[torch.Tensor], weight: float,
+def federated_average(params: torch.Tensor, local: list[torch.Tensor], weight: float,
                       group: dist.ProcessGroup) -> tuple[torch.Tensor, list[torch.Tensor], float]:
-    """All-reduce ``weight * theta_i`` (and float buffers) into the weighted mean.
+    """All-reduce ``weight * theta_i`` (and the silo-local parameters) into the weighted mean.
 
     Returns:
-        ``(theta, buffers, consensus)`` where consensus is
+        ``(theta, local, consensus)``: the averaged shared parameters, the
+        averaged local parameters (for the global model only) and
         ``mean_i ||theta_i - theta||^2`` over all silos.
     """
-    floats = [b for b in buffers if b.is_floating_point()]
-    packed = torch.cat([params.reshape(-1)] + [b.reshape(-1).float() for b in floats] + [torch.ones(1)]) * weight
+    packed = torch.cat([params.reshape(-1)] + [t.detach().reshape(-1) for t in local] + [torch.ones(1)]) * weight
     dist.all_reduce(packed, group=group)
     packed /= packed[-1].clone()
     theta = packed[: params.numel()].clone()
     out, offset = [], params.numel()
-    for b in buffers:
-        if b.is_floating_point():
-            out.append(packed[offset : offset + b.numel()].view_as(b).to(b.dtype).clone())
-            offset += b.numel()
-        else:
-            out.append(b.clone())  # counters such as num_batches_tracked stay local
+    for t in local:
+        out.append(packed[offset : offset + t.numel()].view_as(t).clone())
+        offset += t.numel()
     gap = torch.tensor([float(torch.sum((params - theta) ** 2)), 1.0], dtype=torch.float64)
     dist.all_reduce(gap, group=group)
     return theta, out, float(gap[0] / gap[1])
@@ -67,6 +64,50 @@ def federated_average(params: torch.Tensor, buffers: list[torch.Tensor], weight:
 
 def _batchnorms(model: nn.Module) -> list[nn.modules.batchnorm._BatchNorm]:
     return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+
+
+@torch.no_grad()
+def batchnorm_moments(model: nn.Module, frames: Frames, *, max_frames: int = 256, batch_size: int = 64) -> torch.Tensor:
+    """First and second moments at every BatchNorm layer of ``model`` over (up to) ``max_frames`` frames.
+
+    Returns one float64 vector (per layer: means, then mean squares) with a 1
+    appended, so weighted sums over silos divide out by their last entry.
+    The model's running statistics are overwritten; :func:`install_moments`
+    sets them from such a vector.
+    """
+    bns = _batchnorms(model)
+    saved = [bn.momentum for bn in bns]
+    for bn in bns:
+        bn.reset_running_stats()
+        bn.momentum = None  # cumulative average over the batches below
+    model.train()
+    idx = np.linspace(0, len(frames) - 1, min(len(frames), max_frames)).astype(np.int64)
+    images = torch.from_numpy(np.ascontiguousarray(frames.images[idx]))
+    for start in range(0, len(idx), batch_size):
+        model(to_float(images[start : start + batch_size]))
+    for bn, momentum in zip(bns, saved):
+        bn.momentum = momentum
+    model.eval()
+    moments = [t for bn in bns for t in (bn.running_mean, bn.running_var + bn.running_mean**2)]
+    return torch.cat([t.reshape(-1).double() for t in moments] + [torch.ones(1, dtype=torch.float64)])
+
+
+def moments_size(model: nn.Module) -> int:
+    return sum(2 * bn.running_mean.numel() for bn in _batchnorms(model)) + 1
+
+
+@torch.no_grad()
+def install_moments(model: nn.Module, packed: torch.Tensor) -> None:
+    """Set the BatchNorm statistics from a (weighted sum of) :func:`batchnorm_moments` vector(s)."""
+    packed = packed / packed[-1]
+    offset = 0
+    for bn in _batchnorms(model):
+        n = bn.running_mean.numel()
+        mean, square = packed[offset : offset + n], packed[offset + n : offset + 2 * n]
+        bn.running_mean.copy_(mean.to(bn.running_mean.dtype))
+        bn.running_var.copy_((square - mean**2).clamp_min(0).to(bn.running_var.dtype))
+        offset += 2 * n
+    model.eval()
 
 
 @torch.no_grad()
@@ -81,33 +122,11 @@ def recalibrate_batchnorm(model: nn.Module, frames: Frames | None, *, weight: fl
         group: The evaluation process group.
         max_frames: Frames per silo used, evenly spaced through its data.
     """
-    bns = _batchnorms(model)
-    if not bns:
+    if not _batchnorms(model):
         return
     if frames is not None and len(frames) and weight > 0:
-        saved = [bn.momentum for bn in bns]
-        for bn in bns:
-            bn.reset_running_stats()
-            bn.momentum = None  # cumulative average over the batches below
-        model.train()
-        idx = np.linspace(0, len(frames) - 1, min(len(frames), max_frames)).astype(np.int64)
-        images = torch.from_numpy(np.ascontiguousarray(frames.images[idx]))
-        for start in range(0, len(idx), batch_size):
-            model(to_float(images[start : start + batch_size]))
-        for bn, momentum in zip(bns, saved):
-            bn.momentum = momentum
-        moments = [t for bn in bns for t in (bn.running_mean, bn.running_var + bn.running_mean**2)]
-        packed = torch.cat([t.reshape(-1).double() for t in moments] + [torch.ones(1, dtype=torch.float64)]) * weight
+        packed = batchnorm_moments(model, frames, max_frames=max_frames, batch_size=batch_size) * weight
     else:
-        size = sum(2 * bn.running_mean.numel() for bn in bns) + 1
-        packed = torch.zeros(size, dtype=torch.float64)
+        packed = torch.zeros(moments_size(model), dtype=torch.float64)
     dist.all_reduce(packed, group=group)
-    packed /= packed[-1].clone()
-    offset = 0
-    for bn in bns:
-        n = bn.running_mean.numel()
-        mean, square = packed[offset : offset + n], packed[offset + n : offset + 2 * n]
-        bn.running_mean.copy_(mean.to(bn.running_mean.dtype))
-        bn.running_var.copy_((square - mean**2).clamp_min(0).to(bn.running_var.dtype))
-        offset += 2 * n
-    model.eval()
+    install_moments(model, packed)

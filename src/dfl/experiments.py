@@ -37,26 +37,34 @@ REPO = Path(__file__).resolve().parents[2]
 METHODS = ("cll", "sfl", "dfl")
 
 
-def cell_config(base: config.Config, *, model: str, method: str, topo: str, out: Path) -> config.Config:
-    run_dir = out / "runs" / f"{model}-{method}-{Path(topo).stem}"
+def cell_config(base: config.Config, *, model: str, method: str, topo: str, out: Path, norm: str | None = None,
+                rounds: int | None = None) -> config.Config:
+    tag = "" if norm is None else f"-{norm}"
+    run_dir = out / "runs" / f"{model}-{method}-{Path(topo).stem}{tag}"
     data = config.to_dict(base)
     data["model"]["name"] = model
+    if norm is not None:
+        data["model"]["norm"] = norm
     data["topology"]["name"] = topo
     data["topology"]["overlay"] = "star" if method == "sfl" else base.topology.overlay
     data["output"]["dir"] = str(run_dir)
     data["checkpoint"]["every"] = 0
+    if rounds is not None:
+        data["train"]["rounds"] = rounds
     return config.from_dict(data)
 
 
-def is_done(cfg: config.Config) -> bool:
+def is_done(cfg: config.Config, steps: int | None = None) -> bool:
     run_dir = Path(cfg.output.dir)
     saved = run_dir / "config.yaml"
     if not (run_dir / "summary.json").is_file() or not saved.is_file():
         return False
+    if steps is not None and json.loads((run_dir / "summary.json").read_text()).get("steps") != steps:
+        return False
     return yaml.safe_load(saved.read_text()) == config.to_dict(cfg)
 
 
-def run_cell(cfg: config.Config, method: str) -> dict:
+def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
     run_dir = Path(cfg.output.dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "summary.json").unlink(missing_ok=True)
@@ -65,6 +73,8 @@ def run_cell(cfg: config.Config, method: str) -> dict:
     t0 = time.monotonic()
     if method == "cll":
         cmd = [sys.executable, "-m", "dfl.cll", "--config", str(cfg_path)]
+        if steps is not None:
+            cmd += ["--steps", str(steps), "--eval-every", str(max(1, steps // 20))]
     else:
         n = topology.load(cfg.topology.name).num_silos + (1 if method == "sfl" else 0)
         module = "dfl.sfl" if method == "sfl" else "dfl.silo"
@@ -90,65 +100,156 @@ def baselines(cfg: config.Config) -> dict[str, float]:
             "constant": metrics.constant_baseline(train.angles, test.angles)}
 
 
-def render(rows: list[dict], topo_rows: list[dict], dataset: str, budget: str) -> str:
-    lines = [f"Dataset: {dataset}. Budget: {budget}.", "", f"| method | {dataset} RMSE | EVA | parameters | time (s) |",
-             "|---|---:|---:|---:|---:|"]
+def curve(run_dir: Path) -> list[dict]:
+    """The evaluations of one cell, in order (``metrics.jsonl``)."""
+    path = Path(run_dir) / "metrics.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+
+
+def at_time(points: list[dict], budget_s: float) -> dict | None:
+    """The last evaluation at or before ``budget_s`` emulated seconds."""
+    inside = [p for p in points if p.get("emulated_s") is not None and p["emulated_s"] <= budget_s * (1 + 1e-9)]
+    return inside[-1] if inside else None
+
+
+def _num(value, fmt: str) -> str:
+    return "" if value is None else format(value, fmt)
+
+
+def render(rows: list[dict], extra: dict[str, list[dict]], dataset: str, budget: str, time_budget_s: float) -> str:
+    lines = [f"Dataset: {dataset}. Budget: {budget}.", "",
+             "| method | RMSE (global) | per-silo RMSE | EVA | parameters | budget | emulated s | wall s |",
+             "|---|---:|---:|---:|---:|---|---:|---:|"]
     for r in rows:
-        eva = "" if r.get("eva") is None else f"{r['eva']:.3f}"
-        params = "" if r.get("parameters") is None else f"{r['parameters']:,}"
-        secs = "" if r.get("seconds") is None else f"{r['seconds']:.0f}"
-        lines.append(f"| {r['method']} | {r['rmse']:.4f} | {eva} | {params} | {secs} |")
-    if len(topo_rows) > 1:
-        lines += ["", f"| DFL topology | silos | {dataset} RMSE | emulated time (s) | cycle time (ms) |",
-                  "|---|---:|---:|---:|---:|"]
-        for r in topo_rows:
+        lines.append(f"| {r['method']} | {r['rmse']:.4f} | {_num(r.get('per_silo_rmse'), '.4f')} | "
+                     f"{_num(r.get('eva'), '.3f')} | {_num(r.get('parameters'), ',')} | {r.get('budget', '')} | "
+                     f"{_num(r.get('emulated_s'), '.1f')} | {_num(r.get('seconds'), '.0f')} |")
+    timed = [r for r in rows if r.get("at_time") is not None]
+    if timed:
+        lines += ["", f"At an equal budget of {time_budget_s:.1f} emulated seconds (the shortest run above; CLL: "
+                  "its steps' compute time on one machine):", "",
+                  "| method | RMSE (global) | at emulated s | progress |", "|---|---:|---:|---|"]
+        for r in timed:
+            p = r["at_time"]
+            progress = f"step {p['step']}" if "step" in p else f"round {p['round'] + 1}"
+            lines.append(f"| {r['method']} | {p['rmse']:.4f} | {p['emulated_s']:.1f} | {progress} |")
+    if extra.get("topologies") and len(extra["topologies"]) > 1:
+        lines += ["", "| DFL topology | silos | RMSE (global) | per-silo RMSE | emulated time (s) | cycle time (ms) |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for r in extra["topologies"]:
             lines.append(f"| {r['model']} on {r['topology']} | {r['silos']} | {r['rmse']:.4f} | "
-                         f"{r['emulated_s']:.2f} | {r['cycle_time_ms']:.1f} |")
+                         f"{_num(r.get('per_silo_rmse'), '.4f')} | {r['emulated_s']:.2f} | {r['cycle_time_ms']:.1f} |")
+    if extra.get("norms"):
+        lines += ["", "| DFL normalisation | RMSE (global) | per-silo RMSE | local models (mean) |",
+                  "|---|---:|---:|---:|"]
+        for r in extra["norms"]:
+            lines.append(f"| {r['model']} {r['norm']} | {r['rmse']:.4f} | {_num(r.get('per_silo_rmse'), '.4f')} | "
+                         f"{_num(r.get('local_rmse'), '.4f')} |")
     return "\n".join(lines) + "\n"
+
+
+def plot_curves(cells: dict[str, Path], path: Path, title: str) -> bool:
+    """RMSE against emulated time for every cell, one PNG (False when matplotlib is missing)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for label, run_dir in cells.items():
+        points = [p for p in curve(run_dir) if p.get("emulated_s") is not None]
+        if points:
+            ax.plot([p["emulated_s"] for p in points], [p["rmse"] for p in points], marker=".", label=label)
+    ax.set_xscale("log")
+    ax.set_xlabel("emulated time (s, log scale)")
+    ax.set_ylabel("test RMSE (global model)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return True
 
 
 def table(args: argparse.Namespace) -> int:
     overrides = [f"data.root={args.data}", f"data.format={args.format}", f"train.rounds={args.rounds}",
-                 f"data.input_size={args.input_size}", f"eval.every={args.rounds}", *args.overrides]
+                 f"data.input_size={args.input_size}", *args.overrides]
     base = config.load_config(args.config, overrides)
+    if not any(o.startswith("eval.every=") for o in args.overrides):
+        base = config.from_dict(config.to_dict(base), [f"eval.every={max(1, args.rounds // 20)}"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     models = args.models.split(",")
     topologies = args.topologies.split(",")
+    norms = [n for n in args.norms.split(",") if n] if args.norms else []
     main_topo = topologies[0]
+    num_silos = topology.load(main_topo).num_silos
+    cll_steps = args.cll_steps or args.rounds * base.train.local_steps * num_silos
     t0 = time.monotonic()
     base_rmse = baselines(cell_config(base, model=models[0], method="dfl", topo=main_topo, out=out))
     rows = [{"method": "Random", "rmse": base_rmse["random"]}, {"method": "Constant", "rmse": base_rmse["constant"]}]
     names = {"dronet": "DroNet", "fadnet": "FADNet"}
     methods = args.methods.split(",")
-    cells = [(m, meth, main_topo) for m in models for meth in methods]
-    cells += [(m, "dfl", t) for m in models for t in topologies[1:] if "dfl" in methods]
-    results = {}
-    for model, method, topo in cells:
-        cfg = cell_config(base, model=model, method=method, topo=topo, out=out)
-        if is_done(cfg):
-            log.info("%s %s %s: done before, skipped", model, method, topo)
+    cells = [(m, meth, main_topo, None) for m in models for meth in methods]
+    cells += [(m, "dfl", t, None) for m in models for t in topologies[1:] if "dfl" in methods]
+    cells += [(m, "dfl", main_topo, n) for m in models for n in norms if n != base.model.norm]
+    results, dirs = {}, {}
+    for model, method, topo, norm in cells:
+        cfg = cell_config(base, model=model, method=method, topo=topo, out=out, norm=norm)
+        steps = cll_steps if method == "cll" else None
+        label = " ".join(x for x in (model, method, Path(topo).stem, norm) if x)
+        if is_done(cfg, steps):
+            log.info("%s: done before, skipped", label)
             summary = json.loads((Path(cfg.output.dir) / "summary.json").read_text())
         else:
-            log.info("%s %s %s: training ...", model, method, topo)
-            summary = run_cell(cfg, method)
-            log.info("%s %s %s: RMSE %.4f in %.0f s", model, method, topo, summary["rmse"], summary["seconds"])
-        results[(model, method, topo)] = summary
+            log.info("%s: training ...", label)
+            summary = run_cell(cfg, method, steps)
+            log.info("%s: RMSE %.4f in %.0f s", label, summary["rmse"], summary["seconds"])
+        results[(model, method, topo, norm)] = summary
+        dirs[(model, method, topo, norm)] = Path(cfg.output.dir)
+    main_rows = []
     for model in models:
         for method in methods:
-            s = results[(model, method, main_topo)]
-            rows.append({"method": f"{names[model]} {method.upper()}", "rmse": s["rmse"], "eva": s.get("eva"),
-                         "parameters": s["num_parameters"], "seconds": s.get("seconds")})
-    topo_rows = [{"model": names[m], "topology": Path(t).stem, "silos": results[(m, "dfl", t)]["num_silos"],
-                  "rmse": results[(m, "dfl", t)]["rmse"], "emulated_s": results[(m, "dfl", t)]["emulated_s"],
-                  "cycle_time_ms": results[(m, "dfl", t)]["cycle_time_ms"]}
-                 for m in models for t in topologies if "dfl" in methods]
+            s = results[(model, method, main_topo, None)]
+            budget = f"{s['steps']} steps" if method == "cll" else f"{s['rounds']} rounds"
+            main_rows.append({"method": f"{names[model]} {method.upper()}", "rmse": s["rmse"], "eva": s.get("eva"),
+                              "per_silo_rmse": s.get("per_silo_rmse"), "parameters": s["num_parameters"],
+                              "budget": budget, "emulated_s": s.get("emulated_s"), "seconds": s.get("seconds"),
+                              "run": str(dirs[(model, method, main_topo, None)])})
+    times = [r["emulated_s"] for r in main_rows if r.get("emulated_s")]
+    time_budget_s = min(times) if times else 0.0
+    for r in main_rows:
+        r["at_time"] = at_time(curve(Path(r["run"])), time_budget_s) if times else None
+    rows += main_rows
+    extra = {
+        "topologies": [{"model": names[m], "topology": Path(t).stem, "silos": results[(m, "dfl", t, None)]["num_silos"],
+                        "rmse": results[(m, "dfl", t, None)]["rmse"],
+                        "per_silo_rmse": results[(m, "dfl", t, None)].get("per_silo_rmse"),
+                        "emulated_s": results[(m, "dfl", t, None)]["emulated_s"],
+                        "cycle_time_ms": results[(m, "dfl", t, None)]["cycle_time_ms"]}
+                       for m in models for t in topologies if "dfl" in methods],
+        "norms": [{"model": names[m], "norm": n,
+                   **{k: results[key].get(k) for k in ("rmse", "per_silo_rmse", "local_rmse")}}
+                  for m in models for n in norms if "dfl" in methods
+                  for key in [(m, "dfl", main_topo, None if n == base.model.norm else n)]],
+    }
     dataset = f"{Path(args.data).name} ({args.format})"
-    budget = (f"{args.rounds} rounds x {base.train.local_steps} local steps x batch {base.train.batch_size} "
-              f"(CLL: the same sample-gradient count), input {args.input_size}x{args.input_size}, {Path(main_topo).stem}")
-    text = render(rows, topo_rows, dataset, budget)
+    budget = (f"DFL and SFL {args.rounds} rounds x {base.train.local_steps} local step(s) x batch "
+              f"{base.train.batch_size} per silo, CLL {cll_steps} steps of batch {base.train.batch_size}; "
+              f"{base.train.algorithm}, norm {base.model.norm}; input {args.input_size}x{args.input_size}, "
+              f"{Path(main_topo).stem}")
+    text = render(rows, extra, dataset, budget, time_budget_s)
+    labels = {f"{names[m]} {meth.upper()}" + ("" if t == main_topo else f" {Path(t).stem}") + (f" {n}" if n else ""): d
+              for (m, meth, t, n), d in dirs.items()}
+    if plot_curves(labels, out / "curves.png", f"{dataset}: test RMSE against emulated time"):
+        text += "\n![curves](curves.png)\n"
     for name, content in (("table.md", text), ("table.json", json.dumps(
-            {"dataset": dataset, "budget": budget, "rows": rows, "topologies": topo_rows,
+            {"dataset": dataset, "budget": budget, "rows": rows, "time_budget_s": time_budget_s, **extra,
              "seconds": time.monotonic() - t0}, indent=2))):
         tmp = out / f".{name}.tmp"
         tmp.write_text(content)

@@ -98,12 +98,18 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
     written = []
 
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.5), dpi=100)
+    protocols = (("rmse", "global model"), ("per_silo_rmse", "per-silo models, own domain"),
+                 ("local_rmse", "silos' own models (mean)"))
     for ax, key, label in zip(axes, ("emulated_s", "wall_s", "round"), ("emulated time (s)", "wall time (s)", "round")):
-        ax.plot([r[key] for r in glob], [r["rmse"] for r in glob], marker="o", ms=3)
+        for metric, name in protocols:
+            rows = [r for r in glob if r.get(metric) is not None]
+            if rows:
+                ax.plot([r[key] for r in rows], [r[metric] for r in rows], marker="o", ms=3, label=name)
         ax.set_xlabel(label)
         ax.set_ylabel("test RMSE")
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{run_dir.name}: federated average on the test set")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{run_dir.name}: test RMSE by evaluation protocol")
     written.append(_save(fig, out / "rmse.png"))
 
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)

@@ -35,12 +35,15 @@ from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError
-from dfl.evaluate import recalibrate_batchnorm, score
-from dfl.flat import FlatMessage, flatten_into
+from dfl.data import partition
+from dfl.evaluate import (batchnorm_moments, federated_average, install_moments, predict, recalibrate_batchnorm,
+                          score)
+from dfl.flat import FlatMessage, flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
-from dfl.silo import init_process_group, prepare_data, read_split, resolve_config, silo_frames, write_summary
+from dfl.protocols import assemble, from_sums, has_batchnorm, residual_sums, domain_indices
+from dfl.silo import capped_test, init_process_group, prepare_data, resolve_config, silo_frames, write_summary
 
 log = logging.getLogger("dfl.sfl")
 SERVER = 0
@@ -79,7 +82,7 @@ class Federation:
         self.run_dir = Path(cfg.output.dir)
         self.input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
         torch.manual_seed(cfg.train.seed)
-        self.model = build(cfg.model.name, self.input_shape)
+        self.model = build(cfg.model.name, self.input_shape, cfg.model.norm)
         self.message = flatten_into(self.model)
         params = DelayParams(model_bits=self.message.nbytes * 8, compute_ms=cfg.links.compute_ms or 0.0,
                              local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
@@ -104,18 +107,22 @@ class Federation:
             self.weights = {k: float(sizes[k]) / total for k in range(1, world)}
         else:
             self.weights = {k: 1.0 / self.num_silos for k in range(1, world)}
+        self.test = capped_test(cfg)
+        parts = partition(train_all, self.num_silos, method=cfg.data.partition, seed=cfg.train.seed,
+                          alpha=cfg.data.alpha)
+        domains = domain_indices(cfg, self.test, [train_all.subset(p) for p in parts])
+        self.domain = None if domains is None or rank == SERVER else domains[rank - 1]
+        self.has_domains = domains is not None
         if rank == SERVER:
-            self.test = read_split(cfg, cfg.data.test)
-            if cfg.eval.max_frames is not None and len(self.test) > cfg.eval.max_frames:
-                self.test = self.test.subset(np.linspace(0, len(self.test) - 1, cfg.eval.max_frames).astype(np.int64))
             self.train_mean = float(np.mean(train_all.angles))
             self.inbox = {k: FlatMessage(self.message.num_params) for k in range(1, world)}
             self.log = JsonlSink(self.run_dir / "metrics.jsonl")
             self.server_log = JsonlSink(self.run_dir / "server.jsonl")
         else:
             self.trainer_frames = frames
-            self.trainer = LocalTrainer(self.model, frames, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
-                                        seed=cfg.train.seed * 1_000 + rank - 1)
+            self.trainer = LocalTrainer.from_config(self.model, frames, cfg.train, seed=cfg.train.seed * 1_000 + rank - 1,
+                                                    total_steps=cfg.train.rounds * cfg.train.local_steps,
+                                                    federated=False)
             self.log = JsonlSink(self.run_dir / "silos" / f"silo_{rank - 1:02d}.jsonl")
         self.last_eval: dict | None = None
 
@@ -188,24 +195,41 @@ class Federation:
     # ------------------------------------------------------------------ loop
 
     def evaluate(self, r: int, row: dict) -> None:
-        """Score the global model (BatchNorm recalibrated on the clients' data) on the server."""
+        """Score the global model (global protocol) and each client's deployed model (per-silo protocol).
+
+        The global model's silo-local parameters (``model.norm: local``) are the
+        clients' mean and its BatchNorm statistics are recalibrated on the
+        clients' data; a client deploys the global parameters with its own.
+        """
         t0 = time.monotonic()
-        model = build(self.cfg.model.name, self.input_shape)
-        flat = flatten_into(model)
-        with torch.no_grad():
-            if self.rank == SERVER:
-                flat.params.copy_(self.message.params)
-            dist.broadcast(flat.params, src=SERVER, group=self.group)
+        cfg = self.cfg
+        theta = self.message.params.clone()
+        dist.broadcast(theta, src=SERVER, group=self.group)
+        weight = 0.0 if self.rank == SERVER else 1.0
+        own_local = [p.detach() for p in local_parameters(self.model)]
+        _, local_avg, _ = federated_average(theta, own_local, weight, self.group)
+        model = assemble(cfg, theta, local_avg)
         frames = None if self.rank == SERVER else self.trainer_frames
         recalibrate_batchnorm(model, frames, weight=1.0, group=self.group)
+        sums = np.zeros(5)
+        if self.domain is not None and len(self.domain):
+            deployed = assemble(cfg, theta, own_local)
+            if has_batchnorm(deployed):
+                install_moments(deployed, batchnorm_moments(deployed, self.trainer_frames))
+            sums = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
+        packed = torch.from_numpy(sums)
+        dist.all_reduce(packed, group=self.group)
         if self.rank == SERVER:
-            result = {"round": r, **score(model, self.test), "consensus": 0.0,
-                      "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]}
+            result = {"round": r, **score(model, self.test)}
+            if self.has_domains:
+                result["per_silo_rmse"], result["per_silo_eva"] = from_sums(packed.numpy())
+            result.update({"consensus": 0.0, "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]})
             self.log.write(result)
             self.last_eval = result
             self.averaged = model
-            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f", r + 1, self.cfg.train.rounds,
-                     row["wall_s"], row["emulated_s"], result["rmse"], result["eva"])
+            per_silo = f"  per-silo {result['per_silo_rmse']:.4f}" if self.has_domains else ""
+            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s", r + 1, cfg.train.rounds,
+                     row["wall_s"], row["emulated_s"], result["rmse"], result["eva"], per_silo)
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
 

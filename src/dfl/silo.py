@@ -45,10 +45,13 @@ from dfl.data import Frames, load_frames, partition
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
-from dfl.evaluate import federated_average, recalibrate_batchnorm, score
-from dfl.flat import flatten_into
+from dfl import metrics
+from dfl.evaluate import (batchnorm_moments, federated_average, install_moments, predict, recalibrate_batchnorm,
+                          score)
+from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
+from dfl.protocols import assemble, from_sums, has_batchnorm, residual_sums, domain_indices
 from dfl.runlog import JsonlSink, claim_run_dir, setup_logging
 
 log = logging.getLogger("dfl.silo")
@@ -103,6 +106,22 @@ def silo_frames(cfg: config.Config, rank: int, num_silos: int) -> tuple[Frames, 
     return train.subset(parts[rank]), train
 
 
+def load_split_for_silos(cfg: config.Config, num_silos: int) -> tuple[list[Frames], Frames, float]:
+    """Every silo's training frames, the test set and the training mean (the one-process view)."""
+    prepare_data(cfg, num_silos)
+    train = read_split(cfg, cfg.data.train)
+    parts = partition(train, num_silos, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
+    return [train.subset(p) for p in parts], capped_test(cfg), float(np.mean(train.angles))
+
+
+def capped_test(cfg: config.Config) -> Frames:
+    """The test split, thinned evenly to ``eval.max_frames`` if that is set."""
+    test = read_split(cfg, cfg.data.test)
+    if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
+        test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
+    return test
+
+
 class Silo:
     """Everything one rank builds from the config, then trains."""
 
@@ -116,9 +135,9 @@ class Silo:
         self.topo = topo
         input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
         torch.manual_seed(cfg.train.seed)  # every silo starts from the same model
-        self.model = build(cfg.model.name, input_shape)
+        self.model = build(cfg.model.name, input_shape, cfg.model.norm)
         self.input_shape = input_shape
-        self.message = flatten_into(self.model)
+        self.message = flatten_into(self.model, copies=2 if cfg.train.algorithm == "gt" else 1)
 
         params = DelayParams(model_bits=self.message.nbytes * 8, compute_ms=cfg.links.compute_ms or 0.0,
                              local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
@@ -129,7 +148,7 @@ class Silo:
         self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
         self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
                          "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,
-                         "input_shape": list(input_shape)}
+                         "input_shape": list(input_shape), "norm": cfg.model.norm, "algorithm": cfg.train.algorithm}
 
         # Collectives (evaluation, barriers) get their own group, apart from the exchange.
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
@@ -141,20 +160,20 @@ class Silo:
                 config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
         self.frames, train_all = silo_frames(cfg, rank, world)
-        self.test = None
-        if rank == 0:
-            test = read_split(cfg, cfg.data.test)
-            if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
-                test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
-            self.test = test
-            self.train_mean = float(np.mean(train_all.angles))
+        # Every silo scores its own model (local protocol) and its own domain (per-silo protocol).
+        self.test = capped_test(cfg)
+        parts = partition(train_all, world, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
+        domains = domain_indices(cfg, self.test, [train_all.subset(p) for p in parts])
+        self.domain = None if domains is None else domains[rank]
+        self.train_mean = float(np.mean(train_all.angles))
         lam = cfg.eval.silos
         if lam is not None and any(not 0 <= s < world for s in lam):
             raise DflError(f"eval.silos lists {lam}; silos are 0..{world - 1}")
         self.eval_weight = 1.0 if lam is None or rank in lam else 0.0
 
-        self.trainer = LocalTrainer(self.model, self.frames, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
-                                    seed=cfg.train.seed * 1_000 + rank)
+        self.trainer = LocalTrainer.from_config(self.model, self.frames, cfg.train, seed=cfg.train.seed * 1_000 + rank,
+                                                total_steps=cfg.train.rounds * cfg.train.local_steps,
+                                                message=self.message)
         self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms)
         self.mixer = Mixer(self.view, self.message, self.links, timeout_s=cfg.comm.timeout_s,
                            max_bad_messages=cfg.comm.max_bad_messages)
@@ -206,26 +225,38 @@ class Silo:
         inject_fault(self.rank, res.round)
 
     def evaluate(self, round: int, row: dict) -> None:
-        """Average, recalibrate BatchNorm on every silo's data, score on rank 0; all off both clocks."""
+        """Score every protocol of :mod:`dfl.protocols` over collectives; all off both clocks."""
         t0 = time.monotonic()
-        buffers = [b for _, b in self.model.named_buffers()]
-        theta, avg_buffers, consensus = federated_average(self.message.params, buffers, self.eval_weight, self.group)
-        model = build(self.cfg.model.name, self.input_shape)
-        flat = flatten_into(model)
-        with torch.no_grad():
-            flat.params.copy_(theta)
-            for b, v in zip(model.buffers(), avg_buffers):
-                b.copy_(v)
+        cfg = self.cfg
+        own_local = [p.detach() for p in local_parameters(self.model)]
+        theta, local_avg, consensus = federated_average(self.message.params, own_local, self.eval_weight, self.group)
+        self.last_theta = theta
+        model = assemble(cfg, theta, local_avg)
         recalibrate_batchnorm(model, self.frames, weight=self.eval_weight, group=self.group)
+        # per silo: [sum of own-model RMSE, silos, residual sums of the deployed model on own domain]
+        sums = np.zeros(7)
+        sums[0], sums[1] = metrics.rmse(self.test.angles, predict(self.model, self.test)), 1.0
+        self.model.train()
+        if self.domain is not None and len(self.domain):
+            deployed = assemble(cfg, theta, own_local)
+            if has_batchnorm(deployed):
+                install_moments(deployed, batchnorm_moments(deployed, self.frames))
+            sums[2:] = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
+        packed = torch.from_numpy(sums)
+        dist.all_reduce(packed, group=self.group)
         if self.rank == 0:
-            result = {"round": round, **score(model, self.test), "consensus": consensus,
-                      "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]}
+            result = {"round": round, **score(model, self.test)}
+            if self.domain is not None:
+                result["per_silo_rmse"], result["per_silo_eva"] = from_sums(packed[2:].numpy())
+            result.update({"local_rmse": float(packed[0] / packed[1]), "consensus": consensus,
+                           "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]})
             self.global_log.write(result)
             self.last_eval = result
             self.averaged = model
-            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f  consensus %.2e",
-                     round + 1, self.cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"],
-                     result["eva"], consensus)
+            per_silo = "" if self.domain is None else f"  per-silo {result['per_silo_rmse']:.4f}"
+            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s  local %.4f  consensus %.2e",
+                     round + 1, cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"], result["eva"],
+                     per_silo, result["local_rmse"], consensus)
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
 
@@ -243,10 +274,20 @@ class Silo:
                 start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round)
         else:  # resumed after the final round: evaluate what the checkpoints hold
             self.evaluate(self.cfg.train.rounds - 1, {"wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s})
+        if self.cfg.model.norm == "local":
+            self.save_deployed()
         dist.barrier(group=self.group)
         write_process_report(self.run_dir / "silos" / f"silo_{self.rank:02d}.process.json", self.startup_s)
         if self.rank == 0:
             self.finish()
+
+    def save_deployed(self) -> None:
+        """``models/silo_NN.pt``: what this silo deploys, the averaged shared weights with its own normalisation."""
+        deployed = assemble(self.cfg, self.last_theta, [p.detach() for p in local_parameters(self.model)])
+        install_moments(deployed, batchnorm_moments(deployed, self.frames))
+        save_model(self.run_dir / "models" / f"silo_{self.rank:02d}.pt", deployed, name=self.cfg.model.name,
+                   input_shape=self.input_shape, extra={"round": self.cfg.train.rounds - 1, "silo": self.rank,
+                                                        "topology": self.topo.name, "overlay": self.cfg.topology.overlay})
 
     def finish(self) -> None:
         """Write the averaged model and a summary beside the metrics."""
@@ -261,17 +302,16 @@ class Silo:
 def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: float, *, cycle_ms: float,
                   num_silos: int, cfg: config.Config, num_parameters: int) -> dict:
     """Write ``summary.json`` (final metrics beside the constant baseline) and log it."""
-    from dfl import metrics
-
     summary = {**last_eval, "constant_rmse": metrics.rmse(test.angles, np.full(len(test), train_mean)),
                "cycle_time_ms": cycle_ms, "num_silos": num_silos, "rounds": cfg.train.rounds,
                "model": cfg.model.name, "num_parameters": num_parameters}
     tmp = run_dir / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, run_dir / "summary.json")
-    log.info("done: RMSE %.4f (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
-             summary["rmse"], summary["constant_rmse"], cfg.train.rounds, summary["wall_s"], summary["emulated_s"],
-             run_dir)
+    per_silo = "" if summary.get("per_silo_rmse") is None else f", per-silo {summary['per_silo_rmse']:.4f}"
+    log.info("done: RMSE %.4f%s (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
+             summary["rmse"], per_silo, summary["constant_rmse"], cfg.train.rounds, summary["wall_s"],
+             summary["emulated_s"], run_dir)
     return summary
 
 

@@ -49,6 +49,9 @@ CURVE_SD = 0.45
 CURVE_RHO = 0.5
 OFFSET_SD = 0.25  # metres
 MAX_BIAS = 0.35
+#: Beside a test experiment's images: the training sequence whose world drew each frame.
+DOMAINS_FILE = "domains.txt"
+
 # Frames per rendering job: small enough to balance the test set across workers.
 CHUNK_FRAMES = 200
 
@@ -212,6 +215,9 @@ def generate(out: str | os.PathLike[str], *, silos: int, frames: int, size: int,
             silo_meta.append({"name": name, **world.describe(), "mean_angle_rad": round(float(silo_angles.mean()), 4),
                           "std_angle_rad": round(float(silo_angles.std()), 4)})
         test_angles = angles[test_folder]
+        # Which silo's world each test frame was drawn under, for the per-silo evaluation protocol.
+        specs = experiments[test_folder]
+        (test_folder / DOMAINS_FILE).write_text("".join(f"{names[spec.world]}\n" for spec in specs))
         meta = {
             "params": params,
             "frame_size_wh": [width, height],

@@ -7,7 +7,7 @@ loop decides how their parameters travel.
 
 Checkpoints are ``torch.save`` files holding one dict::
 
-    {"model": "fadnet", "input_shape": [1, 200, 200], "num_parameters": 314790,
+    {"model": "fadnet", "norm": "batch", "input_shape": [1, 200, 200], "num_parameters": 314790,
      "state_dict": {...}, **extra}
 
 written by :func:`save_model` (atomically: a temp file in the same folder, then
@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from dfl.errors import DflError
+from dfl.models.blocks import NORMS, is_local_parameter
 from dfl.models.dronet import DroNet
 from dfl.models.fadnet import FADNet
 
@@ -43,15 +44,19 @@ MODELS: tuple[str, ...] = tuple(_REGISTRY)
 
 #: Keys every checkpoint holds; ``extra`` may not reuse them.
 CHECKPOINT_KEYS = ("model", "input_shape", "num_parameters", "state_dict")
+# ``norm`` is written too, but files from before it existed lack it and mean ``batch``.
 
 
-def build(name: str, input_shape: tuple[int, int, int]) -> nn.Module:
+def build(name: str, input_shape: tuple[int, int, int], norm: str = "batch") -> nn.Module:
     """Build a freshly initialised model.
 
     Args:
         name: One of :data:`MODELS`.
         input_shape: ``(channels, height, width)`` of the input frames; the
             flattened feature size of the head follows from it.
+        norm: One of :data:`NORMS`: ``batch`` (BatchNorm), ``group``
+            (GroupNorm) or ``local`` (BatchNorm whose statistics and affine
+            parameters stay on each silo). All three have the same parameters.
 
     Returns:
         The model, in training mode.
@@ -64,7 +69,9 @@ def build(name: str, input_shape: tuple[int, int, int]) -> nn.Module:
     shape = tuple(input_shape)
     if len(shape) != 3 or not all(isinstance(n, int) and n > 0 for n in shape):
         raise DflError(f"input shape must be three positive integers C,H,W, got {list(shape)}")
-    return _REGISTRY[name](shape)
+    if norm not in NORMS:
+        raise DflError(f"unknown normalisation {norm!r}; choose from {', '.join(NORMS)}")
+    return _REGISTRY[name](shape, norm=norm)
 
 
 def count_parameters(model: nn.Module) -> int:
@@ -143,6 +150,7 @@ def save_model(
         raise ValueError(f"extra checkpoint keys clash with reserved ones: {clash}")
     checkpoint = {
         "model": name,
+        "norm": getattr(model, "norm", "batch"),
         "input_shape": [int(n) for n in input_shape],
         "num_parameters": count_parameters(model),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
@@ -193,7 +201,7 @@ def model_from_checkpoint(
     if missing:
         raise DflError(f"checkpoint {path} is not a dfl model checkpoint (missing {', '.join(missing)})")
     try:
-        model = build(checkpoint["model"], tuple(checkpoint["input_shape"]))
+        model = build(checkpoint["model"], tuple(checkpoint["input_shape"]), checkpoint.get("norm", "batch"))
     except DflError as exc:
         raise DflError(f"checkpoint {path}: {exc}") from exc
     stored, expected = checkpoint["num_parameters"], count_parameters(model)
@@ -208,7 +216,7 @@ def model_from_checkpoint(
         raise DflError(
             f"checkpoint {path} does not fit {checkpoint['model']}: {str(exc).splitlines()[0]}"
         ) from exc
-    meta = {k: v for k, v in checkpoint.items() if k != "state_dict"}
+    meta = {"norm": "batch", **{k: v for k, v in checkpoint.items() if k != "state_dict"}}
     return model.eval(), meta
 
 
@@ -233,10 +241,12 @@ def load_model(path: str | os.PathLike[str]) -> tuple[nn.Module, dict[str, Any]]
 __all__ = [
     "CHECKPOINT_KEYS",
     "MODELS",
+    "NORMS",
     "DroNet",
     "FADNet",
     "build",
     "count_parameters",
+    "is_local_parameter",
     "load_model",
     "model_from_checkpoint",
     "parse_input_shape",

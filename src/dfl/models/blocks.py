@@ -23,6 +23,13 @@ from torch import nn
 
 from dfl.errors import DflError
 
+#: Normalisation layers a model can be built with (``model.norm``).
+NORMS = ("batch", "group", "local")
+
+#: Channels per group of the GroupNorm variant (the input layer, with fewer
+#: channels, normalises all of them together).
+GROUP_CHANNELS = 8
+
 #: Channels of the stem and of the three residual blocks.
 STEM_CHANNELS = 32
 BLOCK_CHANNELS = (32, 64, 128)
@@ -63,6 +70,31 @@ def backbone_spatial(height: int, width: int) -> tuple[int, int]:
     return sizes[0], sizes[1]
 
 
+def make_norm(norm: str, channels: int) -> nn.Module:
+    """A normalisation layer over ``channels`` feature maps.
+
+    ``batch`` and ``local`` are both ``BatchNorm2d``: they differ only in what
+    the federation sends (``local`` keeps the layer's statistics and affine
+    parameters on the silo, see :func:`is_local_parameter`). ``group`` is
+    ``GroupNorm`` with groups of :data:`GROUP_CHANNELS` channels: it has the
+    same affine parameters and no running statistics, so a model normalises a
+    frame the same way in training, after averaging and in deployment.
+    """
+    if norm == "group":
+        return nn.GroupNorm(max(1, channels // GROUP_CHANNELS), channels)
+    if norm in ("batch", "local"):
+        return nn.BatchNorm2d(channels)
+    raise DflError(f"unknown normalisation {norm!r}; choose from {', '.join(NORMS)}")
+
+
+def is_local_parameter(model: nn.Module, name: str) -> bool:
+    """Whether parameter ``name`` stays on its silo (BatchNorm affine of a ``local``-norm model)."""
+    if getattr(model, "norm", "batch") != "local":
+        return False
+    module = model.get_submodule(name.rsplit(".", 1)[0]) if "." in name else model
+    return isinstance(module, nn.modules.batchnorm._BatchNorm)
+
+
 def feature_size(input_shape: tuple[int, int, int]) -> int:
     """Flattened backbone feature size ``d`` for ``input_shape = (C, H, W)``."""
     h, w = backbone_spatial(input_shape[1], input_shape[2])
@@ -76,11 +108,11 @@ class ResidualBlock(nn.Module):
     activation after the sum: the next block (or the head) starts with one.
     """
 
-    def __init__(self, in_channels: int, out_channels: int) -> None:
+    def __init__(self, in_channels: int, out_channels: int, norm: str = "batch") -> None:
         super().__init__()
-        self.bn1 = nn.BatchNorm2d(in_channels)
+        self.bn1 = make_norm(norm, in_channels)
         self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride=2, padding=1)
-        self.bn2 = nn.BatchNorm2d(out_channels)
+        self.bn2 = make_norm(norm, out_channels)
         self.conv2 = nn.Conv2d(out_channels, out_channels, 3, stride=1, padding=1)
         self.shortcut = nn.Conv2d(in_channels, out_channels, 1, stride=2, padding=0)
 
@@ -97,14 +129,14 @@ class ResNet8(nn.Module):
     backbone hands back the tuple and lets the head choose.
     """
 
-    def __init__(self, in_channels: int) -> None:
+    def __init__(self, in_channels: int, norm: str = "batch") -> None:
         super().__init__()
         self.stem = nn.Conv2d(in_channels, STEM_CHANNELS, 5, stride=2, padding=2)
         self.pool = nn.MaxPool2d(3, stride=2)
         widths = (STEM_CHANNELS, *BLOCK_CHANNELS)
-        self.block1 = ResidualBlock(widths[0], widths[1])
-        self.block2 = ResidualBlock(widths[1], widths[2])
-        self.block3 = ResidualBlock(widths[2], widths[3])
+        self.block1 = ResidualBlock(widths[0], widths[1], norm)
+        self.block2 = ResidualBlock(widths[1], widths[2], norm)
+        self.block3 = ResidualBlock(widths[2], widths[3], norm)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:

@@ -21,11 +21,13 @@ class DroNet(nn.Module):
     Args:
         input_shape: ``(channels, height, width)`` of the input frames.
         dropout: Dropout probability before the output layer (DroNet: 0.5).
+        norm: ``batch``, ``group`` or ``local`` (see :func:`dfl.models.blocks.make_norm`).
     """
 
-    def __init__(self, input_shape: tuple[int, int, int], dropout: float = 0.5) -> None:
+    def __init__(self, input_shape: tuple[int, int, int], dropout: float = 0.5, norm: str = "batch") -> None:
         super().__init__()
-        self.backbone = ResNet8(input_shape[0])
+        self.norm = norm
+        self.backbone = ResNet8(input_shape[0], norm)
         self.dropout = nn.Dropout(dropout)
         self.head = nn.Linear(feature_size(input_shape), 1)
 

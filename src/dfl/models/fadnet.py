@@ -3,9 +3,13 @@
 How each part of the paper's design maps to this module, for input
 ``(C, H, W)`` and backbone feature size ``d = 128 * h * w`` (6272 at 200x200):
 
-- **Input normalisation**: ``BatchNorm2d(C)`` on the raw frames. Its running
-  statistics and affine parameters absorb each silo's brightness and contrast,
-  and federated averaging turns them into a global estimate.
+- **Input normalisation**: a normalisation layer on the raw frames
+  (``model.norm``). As ``BatchNorm2d(C)`` its running statistics and affine
+  parameters describe the brightness and contrast of the frames it trained on;
+  averaged over silos whose cameras differ they describe none of them, which is
+  why a federation recalibrates them (``batch``), keeps them per silo
+  (``local``) or uses ``GroupNorm``, which standardises every frame by itself
+  (``group``; with one channel, each frame by its own mean and spread).
 - **Backbone**: the same conv 5x5/2 + max-pool 3x3/2 + three residual blocks as
   DroNet (:class:`dfl.models.blocks.ResNet8`), then ReLU, flatten and, as in
   DroNet, dropout 0.5, giving ``z in R^d``.
@@ -51,7 +55,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dfl.models.blocks import BLOCK_CHANNELS, ResNet8, backbone_spatial
+from dfl.models.blocks import BLOCK_CHANNELS, ResNet8, backbone_spatial, make_norm
 
 
 class FADNet(nn.Module):
@@ -60,15 +64,17 @@ class FADNet(nn.Module):
     Args:
         input_shape: ``(channels, height, width)`` of the input frames.
         dropout: Dropout probability on the flattened backbone feature.
+        norm: ``batch``, ``group`` or ``local`` (see :func:`dfl.models.blocks.make_norm`).
     """
 
-    def __init__(self, input_shape: tuple[int, int, int], dropout: float = 0.5) -> None:
+    def __init__(self, input_shape: tuple[int, int, int], dropout: float = 0.5, norm: str = "batch") -> None:
         super().__init__()
         h, w = backbone_spatial(input_shape[1], input_shape[2])
         last = BLOCK_CHANNELS[-1]
         self.num_features = last * h * w
-        self.input_norm = nn.BatchNorm2d(input_shape[0])
-        self.backbone = ResNet8(input_shape[0])
+        self.norm = norm
+        self.input_norm = make_norm(norm, input_shape[0])
+        self.backbone = ResNet8(input_shape[0], norm)
         self.dropout = nn.Dropout(dropout)
         # Diagonal "FC": per-feature scale, per-channel bias (see module docstring).
         self.fc_scale = nn.Parameter(torch.randn(self.num_features))

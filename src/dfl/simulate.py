@@ -1,0 +1,176 @@
+"""One-process simulation of a federation: every silo in turn, then ``X <- A X``.
+
+    python -m dfl.simulate --config launch/demo.yaml [--set key=value ...] [--out runs/sim-demo]
+
+The same silos as ``dfl run`` would start (topology, overlay, consensus
+matrix, partition, seeds, :class:`dfl.dpasgd.LocalTrainer`, the same mixing
+order as :class:`dfl.comm.Mixer`), stepped one after another in one process
+with no links and no clocks. A 4-process federation equals it bit for bit
+(``tests/test_dpasgd.py``). It is the quick way to compare learning settings
+on one core: no process start-up, no exchange cost. The emulated time it
+reports is the round count times the overlay's cycle time (Karp) with the
+measured CPU time per local step, the steady state the runtime's emulated
+clock reaches.
+
+Writes ``metrics.jsonl`` (every evaluation, every protocol of
+:mod:`dfl.protocols`) and ``summary.json`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dfl import config, mixing, overlay, topology
+from dfl.data import Frames
+from dfl.delay import DelayParams
+from dfl.dpasgd import LocalTrainer
+from dfl.errors import run_cli
+from dfl.flat import FlatMessage, flatten_into
+from dfl.models import build
+from dfl.protocols import evaluate_local, domain_indices
+from dfl.runlog import JsonlSink, setup_logging
+
+log = logging.getLogger("dfl.simulate")
+
+
+class Federation:
+    """Every silo of a config in one process.
+
+    Args:
+        cfg: The run config (links are ignored).
+        train_parts: Each silo's training frames, in rank order.
+    """
+
+    def __init__(self, cfg: config.Config, train_parts: list[Frames]) -> None:
+        self.cfg = cfg
+        topo = topology.load(cfg.topology.name)
+        n = topo.num_silos
+        assert len(train_parts) == n
+        self.input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
+        copies = 2 if cfg.train.algorithm == "gt" else 1
+        self.models, self.messages, self.trainers = [], [], []
+        for rank in range(n):
+            torch.manual_seed(cfg.train.seed)  # every silo starts from the same model
+            model = build(cfg.model.name, self.input_shape, cfg.model.norm)
+            msg = flatten_into(model, copies=copies)
+            self.models.append(model)
+            self.messages.append(msg)
+            self.trainers.append(LocalTrainer.from_config(
+                model, train_parts[rank], cfg.train, seed=cfg.train.seed * 1_000 + rank,
+                total_steps=cfg.train.rounds * cfg.train.local_steps, message=msg))
+        self.frames = train_parts
+        params = DelayParams(model_bits=self.messages[0].nbytes * 8, compute_ms=0.0,
+                             local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
+                             access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
+        self.topo, self.delay_params = topo, params
+        self.overlay = overlay.build(cfg.topology.overlay, topo, params)
+        a = mixing.consensus_matrix(self.overlay)
+        self.views = [mixing.OverlayView.for_rank(self.overlay, a, rank) for rank in range(n)]
+        self.cpu_s = 0.0
+        self.steps = 0
+
+    def round(self) -> float:
+        """One round on every silo; returns the mean training loss."""
+        s = self.cfg.train.local_steps
+        losses = []
+        t0 = time.process_time()
+        for trainer in self.trainers:
+            trainer.begin_round()
+            losses += [trainer.step() for _ in range(s)]
+        self.cpu_s += time.process_time() - t0
+        self.steps += s * len(self.trainers)
+        mix_(self.views, self.messages)
+        for trainer in self.trainers:
+            trainer.end_round()
+        return float(np.mean(losses))
+
+    def emulated_s_per_round(self) -> float:
+        """Karp's cycle time with the measured CPU time per local step (seconds per round)."""
+        compute_ms = self.cfg.links.compute_ms
+        if compute_ms is None:
+            compute_ms = 1_000.0 * self.cpu_s / max(1, self.steps)
+        params = DelayParams(**{**self.delay_params.__dict__, "compute_ms": compute_ms})
+        return overlay.cycle_time(overlay.build(self.cfg.topology.overlay, self.topo, params)).ms / 1_000.0
+
+
+@torch.no_grad()
+def mix_(views: list[mixing.OverlayView], messages: list[FlatMessage]) -> None:
+    """``X <- A X`` over the payloads, summing in the order each silo's mixer does."""
+    mixed = []
+    for view, msg in zip(views, messages):
+        out = msg.payload.clone().mul_(view.self_weight)
+        for j, weight in view.in_weights.items():
+            out.add_(messages[j].payload, alpha=weight)
+        mixed.append(out)
+    for msg, out in zip(messages, mixed):
+        msg.payload.copy_(out)
+
+
+def simulate(cfg: config.Config, out: Path | None = None) -> dict:
+    """Train ``cfg``'s federation in one process; returns the final evaluation."""
+    from dfl.silo import load_split_for_silos
+
+    torch.set_num_threads(1)
+    n = topology.load(cfg.topology.name).num_silos
+    parts, test, train_mean = load_split_for_silos(cfg, n)
+    domains = domain_indices(cfg, test, parts)
+    fed = Federation(cfg, parts)
+    sink = JsonlSink(out / "metrics.jsonl") if out is not None else None
+    if out is not None:
+        config.dump(cfg, out / "config.yaml")
+    result: dict = {}
+    t0 = time.monotonic()
+    losses = []
+    for r in range(cfg.train.rounds):
+        losses.append(fed.round())
+        if (r + 1) % cfg.eval.every == 0 or r == cfg.train.rounds - 1:
+            scores, _ = evaluate_local(fed.models, fed.frames, test, domains, cfg)
+            result = {"round": r, **scores,
+                      "loss": float(np.mean(losses)), "emulated_s": (r + 1) * fed.emulated_s_per_round(),
+                      "wall_s": time.monotonic() - t0}
+            losses = []
+            if sink is not None:
+                sink.write(result)
+            log.info("round %d/%d  RMSE %.4f  per-silo %s  local %.4f  consensus %.2e  loss %.4f  (%.0f s)",
+                     r + 1, cfg.train.rounds, result["rmse"],
+                     "-" if result.get("per_silo_rmse") is None else f"{result['per_silo_rmse']:.4f}",
+                     result["local_rmse"], result["consensus"], result["loss"], result["wall_s"])
+    from dfl import metrics
+
+    result["constant_rmse"] = metrics.rmse(test.angles, np.full(len(test), train_mean))
+    if sink is not None:
+        sink.close()
+        tmp = out / ".summary.json.tmp"
+        tmp.write_text(json.dumps(result, indent=2))
+        os.replace(tmp, out / "summary.json")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.simulate", description=__doc__.splitlines()[0],
+        epilog="example: python -m dfl.simulate --config launch/demo.yaml --set train.rounds=100 --out runs/sim")
+    parser.add_argument("--config", type=Path, required=True, help="YAML run config (see launch/)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, e.g. train.algorithm=gt (repeatable)")
+    parser.add_argument("--out", type=Path, help="write metrics.jsonl and summary.json here")
+    args = parser.parse_args(argv)
+    setup_logging()
+    cfg = config.load_config(args.config, args.overrides)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+    result = simulate(cfg, args.out)
+    log.info("done: RMSE %.4f (constant %.4f)", result["rmse"], result["constant_rmse"])
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)
