@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast faults demo gaia nws sfl table overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
+.PHONY: setup test test-fast faults demo gaia nws sfl table table-real overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
 
 setup: $(STAMP)
 
@@ -45,8 +45,13 @@ sfl: setup
 ## the learning-method comparison table on the synthetic set (results/table.md)
 table: setup
 	$(PY) -m dfl.data.synth --out data/synth-64-11 --silos 11 --frames 300 --size 64 --seed 0 --test-frames 400
-	$(PY) -m dfl.experiments table --data data/synth-64-11 --format synth --out results --rounds 200 \
+	$(PY) -m dfl.experiments table --data data/synth-64-11 --format synth --out results \
 		--set data.synth_frames=300 --set data.synth_test_frames=400
+
+## the same table on real Udacity frames (results/real/table.md); REAL=your/recordings to use others
+REAL ?= ../shared/data/udacity_hmb3_dev
+table-real: setup
+	$(PY) -m dfl.experiments table --data $(REAL) --format dronet --out results/real
 
 ## overlay designs and cycle times for gaia and nws
 overlays: setup

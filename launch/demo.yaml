@@ -8,6 +8,7 @@ links:
   compute_ms: null
 model:
   name: fadnet
+  norm: group            # GroupNorm: no statistics to disagree between silos
 data:
   format: synth
   root: data/synth-64-11
@@ -18,6 +19,9 @@ train:
   rounds: 300
   batch_size: 32
   lr: 0.001
+  decay: cosine           # warm up for 5% of the rounds, then cosine down to 0
+  warmup: 0.05
+  # no augmentation: on this synthetic set it slowed the federation (README); launch/real.yaml has it
 eval:
   every: 50
 checkpoint:

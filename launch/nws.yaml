@@ -11,6 +11,7 @@ links:
   compute_ms: null        # null: measure each silo's CPU time per local step
 model:
   name: fadnet
+  norm: group            # GroupNorm: no statistics to disagree between silos
 data:
   format: synth           # or dronet / npz / sim with root pointing at real recordings
   root: data/synth-200-22
@@ -23,6 +24,9 @@ train:
   local_steps: 1
   batch_size: 32
   lr: 0.001
+  decay: cosine           # warm up for 5% of the rounds, then cosine down to 0
+  warmup: 0.05
+  # on real recordings add the augmentation of launch/real.yaml (flip, brightness, contrast)
   seed: 0
 eval:
   every: 100

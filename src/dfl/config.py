@@ -63,9 +63,10 @@ class LinksConfig:
 @dataclass(frozen=True, kw_only=True)
 class ModelConfig:
     name: str = "fadnet"  # fadnet | dronet
+    # group: GroupNorm, no running statistics (the default: measured best, see README);
     # batch: BatchNorm, statistics recalibrated federatedly for evaluation;
-    # group: GroupNorm (no statistics); local: BatchNorm kept on each silo (FedBN)
-    norm: str = "batch"
+    # local: BatchNorm whose statistics and affine parameters stay on each silo (FedBN)
+    norm: str = "group"
 
     def __post_init__(self) -> None:
         _choice("model.name", self.name, ("fadnet", "dronet"))

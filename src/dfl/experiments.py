@@ -1,18 +1,24 @@
 """The comparison table: {DroNet, FADNet} x {CLL, SFL, DFL} plus Constant and Random.
 
-    python -m dfl.experiments table --data ROOT --format dronet|npz|sim|synth --out results/
-        [--models dronet,fadnet] [--methods cll,sfl,dfl] [--topologies gaia,nws] [--rounds 200] [--input-size 64]
-        [--config launch/demo.yaml] [--set key=value ...]
+    python -m dfl.experiments table [--data ROOT] [--format dronet|npz|sim|synth] [--out results/]
+        [--models dronet,fadnet] [--methods cll,sfl,dfl] [--topologies gaia,nws] [--rounds 600]
+        [--cll-steps 3300] [--norms batch,group,local] [--input-size 64] [--config launch/demo.yaml]
+        [--set key=value ...]
 
-Every cell trains under one budget: DFL and SFL run ``--rounds`` communication
-rounds of s local steps on every silo; CLL gets the same number of
-sample-gradient evaluations (``rounds * s * silos`` minibatches of the same
-size). All cells share data, partition, input pipeline, optimiser and test set.
-Each cell runs in ``OUT/runs/<model>-<method>-<topology>/``; a cell whose
-summary exists for the same resolved config is skipped, so an interrupted
-table resumes where it stopped. Writes ``OUT/table.md`` and ``OUT/table.json``
-(rows: method; columns: RMSE on the dataset, parameter count), and, with more
-than one topology, the per-topology DFL comparison.
+Each method trains to a stated budget, long enough for its test RMSE to level
+off: DFL and SFL ``--rounds`` communication rounds of s local steps on every
+silo, CLL ``--cll-steps`` minibatch steps (``0``: the federation's
+sample-gradient count). All cells share data, partition, input pipeline,
+training settings (``--config``) and test set. A second table compares the
+methods at an equal emulated-time budget: the shortest run's emulated time,
+with each other method's RMSE at its last evaluation inside it (CLL's
+emulated time is the CPU time of its steps on one machine).
+
+Each cell runs in ``OUT/runs/<model>-<method>-<topology>[-<norm>]/``; a cell
+whose summary exists for the same resolved config is skipped, so an
+interrupted table resumes where it stopped. Writes ``OUT/table.md``,
+``OUT/table.json`` and ``OUT/curves.png`` (RMSE against emulated time, with
+matplotlib), and, with more topologies or ``--norms``, the DFL comparisons.
 """
 
 from __future__ import annotations
@@ -35,6 +41,10 @@ from dfl.runlog import setup_logging
 log = logging.getLogger("dfl.experiments")
 REPO = Path(__file__).resolve().parents[2]
 METHODS = ("cll", "sfl", "dfl")
+#: The real Udacity frames beside a checkout, used when --data is not given.
+DEFAULT_DATA = REPO.parent / "shared" / "data" / "udacity_hmb3_dev"
+DEFAULT_ROUNDS = 600
+DEFAULT_CLL_STEPS = 3300
 
 
 def cell_config(base: config.Config, *, model: str, method: str, topo: str, out: Path, norm: str | None = None,
@@ -201,6 +211,8 @@ def table(args: argparse.Namespace) -> int:
     results, dirs = {}, {}
     for model, method, topo, norm in cells:
         cfg = cell_config(base, model=model, method=method, topo=topo, out=out, norm=norm)
+        if method == "cll" and args.cll_norm:
+            cfg = config.from_dict(config.to_dict(cfg), [f"model.norm={args.cll_norm}"])
         steps = cll_steps if method == "cll" else None
         label = " ".join(x for x in (model, method, Path(topo).stem, norm) if x)
         if is_done(cfg, steps):
@@ -241,7 +253,8 @@ def table(args: argparse.Namespace) -> int:
     dataset = f"{Path(args.data).name} ({args.format})"
     budget = (f"DFL and SFL {args.rounds} rounds x {base.train.local_steps} local step(s) x batch "
               f"{base.train.batch_size} per silo, CLL {cll_steps} steps of batch {base.train.batch_size}; "
-              f"{base.train.algorithm}, norm {base.model.norm}; input {args.input_size}x{args.input_size}, "
+              f"{base.train.algorithm}, norm {base.model.norm} (CLL: {args.cll_norm or base.model.norm}); "
+              f"input {args.input_size}x{args.input_size}, "
               f"{Path(main_topo).stem}")
     text = render(rows, extra, dataset, budget, time_budget_s)
     labels = {f"{names[m]} {meth.upper()}" + ("" if t == main_topo else f" {Path(t).stem}") + (f" {n}" if n else ""): d
@@ -262,25 +275,50 @@ def table(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dfl.experiments", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("table", help="train the comparison grid and write the table")
-    t.add_argument("--data", required=True, help="data root (with training/ and testing/)")
-    t.add_argument("--format", default="dronet", choices=("dronet", "npz", "sim", "synth"))
-    t.add_argument("--out", default="results")
-    t.add_argument("--models", default="dronet,fadnet")
-    t.add_argument("--methods", default="cll,sfl,dfl")
+    t = sub.add_parser(
+        "table", help="train the comparison grid and write the table",
+        description="Train {DroNet, FADNet} x {CLL, SFL, DFL}, add Constant and Random, write OUT/table.md, "
+                    "OUT/table.json and OUT/curves.png.",
+        epilog="examples:\n  python -m dfl.experiments table --out results/real\n"
+               "  python -m dfl.experiments table --data data/synth-64-11 --format synth --out results\n"
+               "  python -m dfl.experiments table --data MY_DRIVES --models fadnet --topologies gaia,nws "
+               "--norms batch,group,local",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("--data", default=str(DEFAULT_DATA) if DEFAULT_DATA.is_dir() else None,
+                   required=not DEFAULT_DATA.is_dir(),
+                   help=f"data root with training/ and testing/ (default: {DEFAULT_DATA} when it exists)")
+    t.add_argument("--format", default="dronet", choices=("dronet", "npz", "sim", "synth"), help="data format")
+    t.add_argument("--out", default="results", help="output folder (cells run in OUT/runs/)")
+    t.add_argument("--models", default="dronet,fadnet", help="comma-separated: dronet, fadnet")
+    t.add_argument("--methods", default="cll,sfl,dfl", help="comma-separated: cll, sfl, dfl")
     t.add_argument("--topologies", default="gaia", help="first one for the main table; more add a DFL comparison")
-    t.add_argument("--rounds", type=int, default=200)
-    t.add_argument("--input-size", type=int, default=64)
-    t.add_argument("--config", type=Path, default=REPO / "launch" / "demo.yaml")
-    t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    t.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS,
+                   help=f"DFL and SFL communication rounds (default {DEFAULT_ROUNDS})")
+    t.add_argument("--cll-steps", type=int, default=DEFAULT_CLL_STEPS,
+                   help=f"CLL minibatch steps (default {DEFAULT_CLL_STEPS}; 0 = the federation's sample-gradient "
+                        "count, rounds x local steps x silos)")
+    t.add_argument("--cll-norm", default="batch", choices=("batch", "group", "local", ""),
+                   help="model.norm of the CLL cells (default batch, CLL's best; '' = the config's)")
+    t.add_argument("--norms", default="", help="extra DFL cells with these model.norm values, e.g. batch,group,local")
+    t.add_argument("--input-size", type=int, default=64, help="input frames are SIZE x SIZE (default 64)")
+    t.add_argument("--config", type=Path, default=None,
+                   help="base config for every cell (default: launch/real.yaml, the settings tuned on real frames; "
+                        "launch/demo.yaml for --format synth)")
+    t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key in every cell (repeatable)")
     args = parser.parse_args(argv)
     setup_logging()
+    if args.config is None:
+        args.config = REPO / "launch" / ("demo.yaml" if args.format == "synth" else "real.yaml")
     for m in args.models.split(","):
         if m not in ("dronet", "fadnet"):
             raise DflError(f"--models: unknown model '{m}'")
     for m in args.methods.split(","):
         if m not in METHODS:
             raise DflError(f"--methods: unknown method '{m}'; choose from {', '.join(METHODS)}")
+    for n in filter(None, args.norms.split(",")):
+        if n not in ("batch", "group", "local"):
+            raise DflError(f"--norms: unknown normalisation '{n}'; choose from batch, group, local")
     return table(args)
 
 
