@@ -210,3 +210,22 @@ def test_adabn_adapts_statistics_to_new_frames(tmp_path):
                               "--images", str(HMB / "images"), "--out", str(tmp_path / "b.pt")],
                              capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "no BatchNorm" in refused.stderr and not (tmp_path / "b.pt").exists()
+
+
+def test_gradient_tracking_doubles_the_message_and_the_delay_model_counts_it(synth4):
+    from dfl.flat import message_numel
+    from dfl.simulate import Federation
+
+    frames = load_frames(synth4 / "training", fmt="dronet", size=(32, 32))
+    parts = [frames.subset(np.flatnonzero(frames.groups == g)) for g in range(4)]
+
+    def federation(algorithm: str) -> Federation:
+        return Federation(config.from_dict({"topology": {"name": str(SQUARE)}, "model": {"name": "dronet"},
+                                            "data": {"input_size": 32}, "train": {"algorithm": algorithm}}), parts)
+
+    adam, gt = federation("adam"), federation("gt")
+    n = adam.messages[0].num_params
+    assert adam.messages[0].nbytes == message_numel(n) * 4
+    assert gt.messages[0].nbytes == message_numel(n, 2) * 4
+    assert gt.delay_params.model_bits == pytest.approx(2 * adam.delay_params.model_bits, rel=1e-4)
+    assert overlay.cycle_time(gt.overlay).ms > overlay.cycle_time(adam.overlay).ms

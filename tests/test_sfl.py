@@ -25,22 +25,28 @@ def sfl_args(root, run_dir, *more):
     return ["--config", str(REPO / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)]]
 
 
-def fedavg_reference(root, rounds: int) -> np.ndarray:
-    """One process: every client starts from the global model, one step, uniform average."""
+def fedavg_reference(root, rounds: int, run_dir) -> np.ndarray:
+    """One process: every client starts from the global model, one step, uniform average.
+
+    Built from the same resolved config as the SFL run, so its norm, schedule and
+    augmentation are the run's."""
+    from dfl import config
     from dfl.data import load_frames, partition
 
+    cfg = config.load_config(run_dir / "config.yaml")
     torch.set_num_threads(1)
     train = load_frames(root / "training", fmt="dronet", size=(32, 32))
     parts = partition(train, 4, method="by_sequence", seed=0)
     torch.manual_seed(0)
-    global_model = build("dronet", (1, 32, 32))
+    global_model = build("dronet", (1, 32, 32), cfg.model.norm)
     glob = flatten_into(global_model)
     clients = []
     for k in range(4):
         torch.manual_seed(0)
-        model = build("dronet", (1, 32, 32))
+        model = build("dronet", (1, 32, 32), cfg.model.norm)
         msg = flatten_into(model)
-        clients.append((LocalTrainer(model, train.subset(parts[k]), batch_size=32, lr=1e-3, seed=k), msg))
+        clients.append((LocalTrainer.from_config(model, train.subset(parts[k]), cfg.train, seed=k,
+                                                 total_steps=rounds, federated=False), msg))
     for _ in range(rounds):
         for trainer, msg in clients:
             with torch.no_grad():
@@ -78,6 +84,6 @@ def test_sfl_equals_one_process_fedavg_and_star_round_time(synth4, tmp_path):
     assert proc.returncode == 0, errors(proc)
     model2, _ = load_model(run2 / "model.pt")
     got2 = torch.cat([p.detach().reshape(-1) for p in model2.parameters()]).numpy()
-    want = fedavg_reference(synth4, ROUNDS)
+    want = fedavg_reference(synth4, ROUNDS, run2)
     assert np.abs(got2 - want).max() < 1e-5
     assert np.abs(got - got2).max() < 1e-5  # emulated delays never change what is learned

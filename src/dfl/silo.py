@@ -197,7 +197,7 @@ class Silo:
             return
         state = checkpoint.load(checkpoint.path_for(self.run_dir, self.rank, r), self.identity)
         with torch.no_grad():
-            self.message.params.copy_(state["params"])
+            self.message.payload.copy_(state["params"])  # parameters, and the tracker with gt
         self.trainer.load_state_dict(state["trainer"])
         self.links.virtual_s = float(state["virtual_s"])
         self.links.paused_s -= float(state["wall_s"])  # the wall clock continues where it stopped
@@ -219,7 +219,7 @@ class Silo:
             log.info("round %d/%d  wall %.1f s  emulated %.2f s  loss %.4f", res.round + 1, cfg.train.rounds,
                      row["wall_s"], row["emulated_s"], res.loss)
         if cfg.checkpoint.every and ((res.round + 1) % cfg.checkpoint.every == 0 or last):
-            state = {"params": self.message.params.clone(), "trainer": self.trainer.state_dict(),
+            state = {"params": self.message.payload.clone(), "trainer": self.trainer.state_dict(),
                      "virtual_s": self.links.virtual_s, "wall_s": self.links.wall_s()}
             checkpoint.save(self.run_dir, self.rank, res.round, self.identity, state, keep=cfg.checkpoint.keep)
         inject_fault(self.rank, res.round)
