@@ -22,7 +22,8 @@ def test_table_runner_writes_and_resumes(tmp_path):
     out = tmp_path / "results"
     cmd = [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
            "--out", str(out), "--models", "dronet", "--methods", "cll,dfl", "--topologies", str(SQUARE),
-           "--rounds", "1", "--input-size", "32", "--set", "data.synth_frames=24", "--set", "data.synth_test_frames=16"]
+           "--rounds", "1", "--cll-steps", "0", "--input-size", "32", "--set", "data.synth_frames=24",
+           "--set", "data.synth_test_frames=16"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = json.loads((out / "table.json").read_text())
@@ -33,6 +34,9 @@ def test_table_runner_writes_and_resumes(tmp_path):
         assert f"| {r['method']} | {r['rmse']:.4f} |" in md
     dfl_summary = json.loads((out / "runs" / "dronet-dfl-square" / "summary.json").read_text())
     assert table["rows"][3]["rmse"] == pytest.approx(dfl_summary["rmse"])
+    # the equal-time comparison takes each method's last evaluation inside the shortest run's emulated time
+    assert table["time_budget_s"] == pytest.approx(min(r["emulated_s"] for r in table["rows"][2:]))
+    assert "At an equal budget of" in md and (out / "curves.png").stat().st_size > 0
     cll_summary = json.loads((out / "runs" / "dronet-cll-square" / "summary.json").read_text())
     assert cll_summary["steps"] == 4  # 1 round x 1 local step x 4 silos
     # a second call finds every cell done and only rewrites the table
