@@ -19,7 +19,7 @@ from dfl.errors import DflError
 from dfl.flat import flatten_into, local_parameters
 from dfl.models import build, count_parameters, load_model, save_model
 from dfl.optim import Schedule, make_rule
-from dfl.protocols import evaluate_local, from_sums, residual_sums, domain_indices
+from dfl.protocols import domain_indices, evaluate_local, from_sums, residual_sums, sequence_names
 from dfl.simulate import mix_
 
 from conftest import REPO, SQUARE
@@ -148,18 +148,18 @@ def test_synthetic_test_frames_know_their_silo(synth4):
     train = load_frames(synth4 / "training", fmt="dronet", size=(32, 32))
     test = load_frames(synth4 / "testing", fmt="dronet", size=(32, 32))
     parts = [train.subset(np.flatnonzero(train.groups == g)) for g in range(4)]
-    domains = domain_indices(cfg, test, parts)
+    domains = domain_indices(cfg, test, [sequence_names(p) for p in parts])
     assert sum(len(d) for d in domains) == len(test)  # every test frame belongs to exactly one silo
     listed = (synth4 / "testing" / "test" / "domains.txt").read_text().split()
     for rank, idx in enumerate(domains):
         assert {listed[i] for i in idx} <= {f"silo_{rank:02d}"}
     off = config.from_dict({**config.to_dict(cfg), "eval": {"domains": "none"}})
-    assert domain_indices(off, test, parts) is None
+    assert domain_indices(off, test, [sequence_names(p) for p in parts]) is None
     mapped = config.from_dict({**config.to_dict(cfg), "eval": {"domains": {"test": "silo_02"}}})
-    assert [len(d) for d in domain_indices(mapped, test, parts)] == [0, 0, len(test), 0]
+    assert [len(d) for d in domain_indices(mapped, test, [sequence_names(p) for p in parts])] == [0, 0, len(test), 0]
     bad = config.from_dict({**config.to_dict(cfg), "eval": {"domains": {"blk_99": "silo_02"}}})
     with pytest.raises(DflError, match="blk_99"):
-        domain_indices(bad, test, parts)
+        domain_indices(bad, test, [sequence_names(p) for p in parts])
 
 
 def test_protocols_in_one_process(synth4):
@@ -172,7 +172,7 @@ def test_protocols_in_one_process(synth4):
     for seed in range(4):
         torch.manual_seed(seed)
         models.append(build("dronet", (1, 32, 32), "local"))
-    scores, averaged = evaluate_local(models, parts, test, domain_indices(cfg, test, parts), cfg)
+    scores, averaged = evaluate_local(models, parts, test, domain_indices(cfg, test, [sequence_names(p) for p in parts]), cfg)
     assert {"rmse", "eva", "per_silo_rmse", "per_silo_eva", "local_rmse", "consensus"} <= set(scores)
     assert scores["consensus"] > 0
     # the global model holds the mean of the silos' parameters, local ones included

@@ -23,9 +23,8 @@ import numpy as np
 from dfl.data import Frames
 from dfl.data.preprocess import CorruptImageError, load_image
 from dfl.errors import DflError, run_cli
-from dfl.evaluate import batchnorm_moments, install_moments
+from dfl.evaluate import batchnorm_moments, has_batchnorm, install_moments
 from dfl.models import load_model, save_model
-from dfl.protocols import has_batchnorm
 
 log = logging.getLogger("dfl.adapt")
 SUFFIXES = (".jpg", ".jpeg", ".png")

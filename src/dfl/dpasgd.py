@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from dfl.data import Frames, augment, to_float
-from dfl.flat import FlatMessage
+from dfl.flat import FlatMessage, local_parameters
 from dfl.optim import Schedule, make_rule
 
 log = logging.getLogger(__name__)
@@ -150,8 +150,6 @@ class LocalTrainer:
 
     def state_dict(self) -> dict:
         """Everything besides the shared parameters needed to continue bit for bit."""
-        from dfl.flat import local_parameters
-
         return {
             "rule": self.rule.state_dict(),
             "sampler": self.sampler.state_dict(),
@@ -163,8 +161,6 @@ class LocalTrainer:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        from dfl.flat import local_parameters
-
         self.rule.load_state_dict(state["rule"])
         self.sampler.load_state_dict(state["sampler"])
         self._rng_state = state["rng"].clone()

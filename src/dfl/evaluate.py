@@ -66,6 +66,11 @@ def _batchnorms(model: nn.Module) -> list[nn.modules.batchnorm._BatchNorm]:
     return [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
 
 
+def has_batchnorm(model: nn.Module) -> bool:
+    """Whether ``model`` keeps running statistics (not a GroupNorm model)."""
+    return bool(_batchnorms(model))
+
+
 @torch.no_grad()
 def batchnorm_moments(model: nn.Module, frames: Frames, *, max_frames: int = 256, batch_size: int = 64) -> torch.Tensor:
     """First and second moments at every BatchNorm layer of ``model`` over (up to) ``max_frames`` frames.
@@ -122,7 +127,7 @@ def recalibrate_batchnorm(model: nn.Module, frames: Frames | None, *, weight: fl
         group: The evaluation process group.
         max_frames: Frames per silo used, evenly spaced through its data.
     """
-    if not _batchnorms(model):
+    if not has_batchnorm(model):
         return
     if frames is not None and len(frames) and weight > 0:
         packed = batchnorm_moments(model, frames, max_frames=max_frames, batch_size=batch_size) * weight

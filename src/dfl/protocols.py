@@ -32,12 +32,20 @@ from dfl import metrics
 from dfl.data import Frames
 from dfl.data.synth import DOMAINS_FILE
 from dfl.errors import DflError
-from dfl.evaluate import batchnorm_moments, install_moments, predict, score
+from dfl.evaluate import batchnorm_moments, has_batchnorm, install_moments, predict, score
 from dfl.flat import local_parameters, shared_parameters
 
 
-def domain_indices(cfg, test: Frames, parts: list[Frames]) -> list[np.ndarray] | None:
+def sequence_names(frames: Frames, idx: np.ndarray | None = None) -> set[str]:
+    """Names of the sequences (groups) that ``frames`` (or its rows ``idx``) come from."""
+    groups = frames.groups if idx is None else frames.groups[idx]
+    return {frames.group_names[g] for g in np.unique(groups)}
+
+
+def domain_indices(cfg, test: Frames, silo_sequences: list[set[str]]) -> list[np.ndarray] | None:
     """Each silo's test frames for the per-silo protocol (indices into ``test``), or None.
+
+    ``silo_sequences[i]`` names silo i's training sequences (:func:`sequence_names`).
 
     A test frame belongs to silo i when its domain (the training sequence whose
     conditions it was recorded under) is one of silo i's sequences. Domains
@@ -68,11 +76,7 @@ def domain_indices(cfg, test: Frames, parts: list[Frames]) -> list[np.ndarray] |
             domain[rows] = listed
     if all(d is None for d in domain):
         return None
-    out = []
-    for rank, part in enumerate(parts):
-        own = {part.group_names[g] for g in np.unique(part.groups)}
-        out.append(np.flatnonzero([d in own for d in domain]))
-    return out
+    return [np.flatnonzero([d in own for d in domain]) for own in silo_sequences]
 
 
 def shared_vector(model: nn.Module) -> torch.Tensor:
@@ -107,8 +111,12 @@ def from_sums(sums: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(sr2 / n)), (float("nan") if var_y <= 0 else 1.0 - var_r / var_y)
 
 
-def has_batchnorm(model: nn.Module) -> bool:
-    return any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in model.modules())
+def deployed_model(cfg, theta: torch.Tensor, local: list[torch.Tensor], frames: Frames) -> nn.Module:
+    """What a silo deploys: shared parameters ``theta``, its own local ones, BatchNorm statistics of its ``frames``."""
+    model = assemble(cfg, theta, local)
+    if has_batchnorm(model):
+        install_moments(model, batchnorm_moments(model, frames))
+    return model
 
 
 def evaluate_local(models: list[nn.Module], frames: list[Frames], test: Frames, domains: list[np.ndarray] | None,
@@ -136,9 +144,7 @@ def evaluate_local(models: list[nn.Module], frames: list[Frames], test: Frames, 
         for i, idx in enumerate(domains):
             if not len(idx):
                 continue
-            own = assemble(cfg, theta, [p.detach() for p in locals_[i]])
-            if has_batchnorm(own):
-                install_moments(own, batchnorm_moments(own, frames[i]))
+            own = deployed_model(cfg, theta, [p.detach() for p in locals_[i]], frames[i])
             sums += residual_sums(test.angles[idx], predict(own, test.subset(idx)))
         out["per_silo_rmse"], out["per_silo_eva"] = from_sums(sums)
     out["local_rmse"] = float(np.mean([metrics.rmse(test.angles, predict(m, test)) for m in models]))

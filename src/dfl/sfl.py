@@ -35,14 +35,12 @@ from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError
-from dfl.data import partition
-from dfl.evaluate import (batchnorm_moments, federated_average, install_moments, predict, recalibrate_batchnorm,
-                          score)
+from dfl.evaluate import federated_average, predict, recalibrate_batchnorm, score
 from dfl.flat import FlatMessage, flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
-from dfl.protocols import assemble, from_sums, has_batchnorm, residual_sums, domain_indices
+from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.silo import capped_test, init_process_group, prepare_data, resolve_config, silo_frames, write_summary
 
 log = logging.getLogger("dfl.sfl")
@@ -97,7 +95,7 @@ class Federation:
             prepare_data(cfg, self.num_silos)
             config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
-        frames, train_all = silo_frames(cfg, max(rank - 1, 0), self.num_silos)
+        frames, train_all, parts = silo_frames(cfg, max(rank - 1, 0), self.num_silos)
         sizes = torch.zeros(world, dtype=torch.float64)
         if rank != SERVER:
             sizes[rank] = len(frames)
@@ -108,9 +106,7 @@ class Federation:
         else:
             self.weights = {k: 1.0 / self.num_silos for k in range(1, world)}
         self.test = capped_test(cfg)
-        parts = partition(train_all, self.num_silos, method=cfg.data.partition, seed=cfg.train.seed,
-                          alpha=cfg.data.alpha)
-        domains = domain_indices(cfg, self.test, [train_all.subset(p) for p in parts])
+        domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
         self.domain = None if domains is None or rank == SERVER else domains[rank - 1]
         self.has_domains = domains is not None
         if rank == SERVER:
@@ -213,9 +209,7 @@ class Federation:
         recalibrate_batchnorm(model, frames, weight=1.0, group=self.group)
         sums = np.zeros(5)
         if self.domain is not None and len(self.domain):
-            deployed = assemble(cfg, theta, own_local)
-            if has_batchnorm(deployed):
-                install_moments(deployed, batchnorm_moments(deployed, self.trainer_frames))
+            deployed = deployed_model(cfg, theta, own_local, self.trainer_frames)
             sums = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
         packed = torch.from_numpy(sums)
         dist.all_reduce(packed, group=self.group)

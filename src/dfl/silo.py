@@ -46,12 +46,11 @@ from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
 from dfl import metrics
-from dfl.evaluate import (batchnorm_moments, federated_average, install_moments, predict, recalibrate_batchnorm,
-                          score)
+from dfl.evaluate import federated_average, predict, recalibrate_batchnorm, score
 from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
-from dfl.protocols import assemble, from_sums, has_batchnorm, residual_sums, domain_indices
+from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.runlog import JsonlSink, claim_run_dir, setup_logging
 
 log = logging.getLogger("dfl.silo")
@@ -99,18 +98,17 @@ def read_split(cfg: config.Config, split: str) -> Frames:
     return load_frames(Path(cfg.data.root) / split, fmt=fmt, size=size, channels=cfg.data.channels)
 
 
-def silo_frames(cfg: config.Config, rank: int, num_silos: int) -> tuple[Frames, Frames]:
-    """This silo's training frames, and the training set as a whole (for baselines)."""
+def silo_frames(cfg: config.Config, rank: int, num_silos: int) -> tuple[Frames, Frames, list[np.ndarray]]:
+    """This silo's training frames, the training set as a whole (mapped, for baselines) and every silo's indices."""
     train = read_split(cfg, cfg.data.train)
     parts = partition(train, num_silos, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
-    return train.subset(parts[rank]), train
+    return train.subset(parts[rank]), train, parts
 
 
 def load_split_for_silos(cfg: config.Config, num_silos: int) -> tuple[list[Frames], Frames, float]:
     """Every silo's training frames, the test set and the training mean (the one-process view)."""
     prepare_data(cfg, num_silos)
-    train = read_split(cfg, cfg.data.train)
-    parts = partition(train, num_silos, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
+    _, train, parts = silo_frames(cfg, 0, num_silos)
     return [train.subset(p) for p in parts], capped_test(cfg), float(np.mean(train.angles))
 
 
@@ -159,11 +157,10 @@ class Silo:
             if not resume:
                 config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
-        self.frames, train_all = silo_frames(cfg, rank, world)
+        self.frames, train_all, parts = silo_frames(cfg, rank, world)
         # Every silo scores its own model (local protocol) and its own domain (per-silo protocol).
         self.test = capped_test(cfg)
-        parts = partition(train_all, world, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
-        domains = domain_indices(cfg, self.test, [train_all.subset(p) for p in parts])
+        domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
         self.domain = None if domains is None else domains[rank]
         self.train_mean = float(np.mean(train_all.angles))
         lam = cfg.eval.silos
@@ -238,9 +235,7 @@ class Silo:
         sums[0], sums[1] = metrics.rmse(self.test.angles, predict(self.model, self.test)), 1.0
         self.model.train()
         if self.domain is not None and len(self.domain):
-            deployed = assemble(cfg, theta, own_local)
-            if has_batchnorm(deployed):
-                install_moments(deployed, batchnorm_moments(deployed, self.frames))
+            deployed = deployed_model(cfg, theta, own_local, self.frames)
             sums[2:] = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
         packed = torch.from_numpy(sums)
         dist.all_reduce(packed, group=self.group)
@@ -283,8 +278,8 @@ class Silo:
 
     def save_deployed(self) -> None:
         """``models/silo_NN.pt``: what this silo deploys, the averaged shared weights with its own normalisation."""
-        deployed = assemble(self.cfg, self.last_theta, [p.detach() for p in local_parameters(self.model)])
-        install_moments(deployed, batchnorm_moments(deployed, self.frames))
+        deployed = deployed_model(self.cfg, self.last_theta, [p.detach() for p in local_parameters(self.model)],
+                                  self.frames)
         save_model(self.run_dir / "models" / f"silo_{self.rank:02d}.pt", deployed, name=self.cfg.model.name,
                    input_shape=self.input_shape, extra={"round": self.cfg.train.rounds - 1, "silo": self.rank,
                                                         "topology": self.topo.name, "overlay": self.cfg.topology.overlay})

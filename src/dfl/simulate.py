@@ -35,7 +35,7 @@ from dfl.dpasgd import LocalTrainer
 from dfl.errors import run_cli
 from dfl.flat import FlatMessage, flatten_into
 from dfl.models import build
-from dfl.protocols import evaluate_local, domain_indices
+from dfl.protocols import domain_indices, evaluate_local, sequence_names
 from dfl.runlog import JsonlSink, setup_logging
 
 log = logging.getLogger("dfl.simulate")
@@ -121,7 +121,7 @@ def simulate(cfg: config.Config, out: Path | None = None) -> dict:
     torch.set_num_threads(1)
     n = topology.load(cfg.topology.name).num_silos
     parts, test, train_mean = load_split_for_silos(cfg, n)
-    domains = domain_indices(cfg, test, parts)
+    domains = domain_indices(cfg, test, [sequence_names(p) for p in parts])
     fed = Federation(cfg, parts)
     sink = JsonlSink(out / "metrics.jsonl") if out is not None else None
     if out is not None:
