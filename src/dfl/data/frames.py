@@ -62,17 +62,36 @@ class Frames:
 
 
 @dataclass(frozen=True)
-class Listing:
-    """What a reader found: image files and their labels, not yet decoded.
+class EmbeddedFrames:
+    """Frames stored as an array inside an archive rather than as image files.
 
     Attributes:
-        paths: one image file per frame, in label order.
+        archive: the ``.npz`` file holding the array.
+        key: the array's name in the archive.
+        rows: the archive rows to read, ascending (all of them unless some
+            were dropped for a non-finite label).
+    """
+
+    archive: Path
+    key: str
+    rows: np.ndarray
+
+
+@dataclass(frozen=True)
+class Listing:
+    """What a reader found: image files (or archived frames) and their labels, not yet decoded.
+
+    Attributes:
+        paths: one image file per frame, in label order; empty when the
+            frames come from ``embedded`` arrays instead.
         angles: ``float32`` steering angles in radians, one per path.
         groups: ``int64`` group index per path.
         group_names: name of each group.
         cache_dir: the folder the decoded frames may be cached beside.
         num_bad_labels: frames already dropped for a non-finite angle (only
             non-zero when the reader was asked to skip corrupt frames).
+        embedded: the archived frame arrays, in label order, when the source
+            stores pixels rather than file names (never both).
     """
 
     paths: list[Path]
@@ -81,6 +100,13 @@ class Listing:
     group_names: tuple[str, ...]
     cache_dir: Path
     num_bad_labels: int = 0
+    embedded: tuple[EmbeddedFrames, ...] = ()
 
     def __post_init__(self) -> None:
-        assert len(self.paths) == len(self.angles) == len(self.groups)
+        assert not (self.paths and self.embedded)
+        num_frames = len(self.paths) + sum(len(e.rows) for e in self.embedded)
+        assert num_frames == len(self.angles) == len(self.groups)
+
+    def source_files(self) -> list[Path]:
+        """The files the decoded frames depend on (what the cache key hashes)."""
+        return [e.archive for e in self.embedded] if self.embedded else self.paths

@@ -17,7 +17,7 @@ import numpy as np
 from dfl.data import cache as frame_cache
 from dfl.data.dronet import list_dronet
 from dfl.data.frames import Frames, Listing
-from dfl.data.npz import list_npz
+from dfl.data.npz import decode_embedded, list_npz
 from dfl.data.preprocess import CorruptImageError, load_image, normalise_size
 from dfl.data.sim import list_sim
 from dfl.errors import DflError
@@ -64,7 +64,7 @@ def load_frames(
         root: the data root; what it may be depends on ``fmt`` (see
             :mod:`dfl.data.dronet`, :mod:`dfl.data.npz`, :mod:`dfl.data.sim`).
         fmt: ``"dronet"`` (folders with ``images/`` and ``sync_steering.txt``),
-            ``"npz"`` (FADNet archives) or ``"sim"`` (simulator CSV).
+            ``"npz"`` (FADNet archives, of file names or of frames) or ``"sim"`` (simulator CSV).
         size: model input ``(H, W)``, or an int for a square.
         channels: 1 for grayscale, 3 for RGB.
         cache: keep decoded frames in ``.dfl-cache/`` beside the data (see
@@ -89,14 +89,17 @@ def load_frames(
     source = Path(root)
     listing = READERS[fmt](source, skip_corrupt=skip_corrupt)
 
-    key = frame_cache.cache_key(listing.paths, size, channels) if cache else ""
+    key = frame_cache.cache_key(listing.source_files(), size, channels) if cache else ""
     hit = frame_cache.load(listing.cache_dir, key) if cache else None
     # An entry made with skipped frames must not quietly stand in for a strict load.
     if hit is not None and (hit[1] is None or skip_corrupt):
         images, kept = hit
         logger.debug("loaded %d frames of %s from cache %s", len(images), source, key)
     else:
-        images, failures = _decode_all(listing.paths, size, channels)
+        if listing.embedded:  # pixels inside archives: no single frame can be unreadable
+            images, failures = decode_embedded(listing.embedded, size, channels), []
+        else:
+            images, failures = _decode_all(listing.paths, size, channels)
         kept = None
         if failures:
             if not skip_corrupt:

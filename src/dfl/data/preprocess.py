@@ -96,6 +96,20 @@ def crop_to_input(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(crop.transpose(2, 0, 1))
 
 
+def fit_to_input(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Bring an already decoded ``uint8`` HxW frame to the model input; returns 1xHxW.
+
+    Square frames are taken as already cropped and only resized; any other
+    shape gets the full :func:`crop_to_input` recipe, as a decoded file would.
+    """
+    rows, cols = image.shape
+    if rows != cols:
+        return crop_to_input(image, size)
+    if (rows, cols) != size:
+        image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
+    return image[np.newaxis]
+
+
 def load_image(path: Path, size: tuple[int, int], channels: int) -> np.ndarray:
     """Read, decode and preprocess one image file to ``uint8`` CxHxW.
 

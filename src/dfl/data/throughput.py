@@ -24,7 +24,7 @@ from dfl.errors import run_cli
 def measure(root: Path, *, fmt: str, size: int, channels: int) -> dict[str, float]:
     """Return frames per second for ``cold``, ``cold_write`` and ``cached`` loads, and ``frames``."""
     listing = READERS[fmt](root)
-    key = frame_cache.cache_key(listing.paths, normalise_size(size), channels)
+    key = frame_cache.cache_key(listing.source_files(), normalise_size(size), channels)
     entry = listing.cache_dir / frame_cache.CACHE_DIR / f"{key}.npy"
     entry.unlink(missing_ok=True)
 
