@@ -67,11 +67,22 @@ def adapt(checkpoint: Path, images: Path, out: Path, *, max_frames: int = 512) -
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dfl.adapt", description=__doc__.splitlines()[0],
-        epilog="example: python -m dfl.adapt --checkpoint runs/demo/model.pt --images night_drive/ --out night.pt")
-    parser.add_argument("--checkpoint", type=Path, required=True, help="a dfl model file (model.pt of a run)")
-    parser.add_argument("--images", type=Path, required=True, help="folder of unlabelled frames from the new domain")
-    parser.add_argument("--out", type=Path, required=True, help="where to write the adapted model")
-    parser.add_argument("--max-frames", type=int, default=512, help="frames used, evenly spaced (default 512)")
+        epilog="examples:\n"
+               "  # a BatchNorm model first (GroupNorm models, the default, have no statistics to adapt)\n"
+               "  python -m dfl.cll --config launch/demo.yaml --set model.norm=batch --set output.dir=runs/cll-bn\n"
+               "  python -m dfl.adapt --checkpoint runs/cll-bn/model.pt --images data/synth-64-11/testing/test "
+               "--out adapted.pt",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", type=Path, required=True,
+                        help="a dfl model file with BatchNorm layers (model.pt of a run with model.norm batch or "
+                             "local)")
+    parser.add_argument("--images", type=Path, required=True,
+                        help="folder of unlabelled frames from the new domain, searched recursively for .jpg, .jpeg "
+                             "and .png files")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="where to write the adapted model (same weights, new BatchNorm statistics)")
+    parser.add_argument("--max-frames", type=int, default=512,
+                        help="most frames used, evenly spaced in name order (default %(default)s)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     used = adapt(args.checkpoint, args.images, args.out, max_frames=args.max_frames)

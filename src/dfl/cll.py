@@ -90,11 +90,21 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.cll", description="Centralised training on pooled data.")
-    parser.add_argument("--config", type=Path, required=True)
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--steps", type=int, help="minibatch steps (default: rounds x local_steps x silos)")
-    parser.add_argument("--eval-every", type=int, help="evaluate every K steps (default: steps/10)")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.cll", description="Centralised training on pooled data.",
+        epilog="examples:\n"
+               "  python -m dfl.cll --config launch/demo.yaml\n"
+               "  python -m dfl.cll --config launch/demo.yaml --set model.name=dronet --steps 3300 --eval-every 550",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", type=Path, required=True,
+                        help="YAML run config (see launch/), the one the federation it is compared with uses")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, value parsed as YAML, e.g. train.lr=0.002 (repeatable)")
+    parser.add_argument("--steps", type=int,
+                        help="minibatch steps (default: train.rounds x train.local_steps x silos, the federation's "
+                             "sample-gradient count)")
+    parser.add_argument("--eval-every", type=int,
+                        help="evaluate on the test set every K steps, and after the last (default: steps/10)")
     args = parser.parse_args(argv)
     setup_logging()
     train_cll(config.load_config(args.config, args.overrides), steps=args.steps, eval_every=args.eval_every)

@@ -273,25 +273,39 @@ def table(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.experiments", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="cmd", required=True)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.experiments", description=__doc__.splitlines()[0],
+        epilog="examples:\n"
+               "  python -m dfl.experiments table --data data/synth-64-11 --format synth --out results\n"
+               "  python -m dfl.experiments table --help",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="cmd", required=True, help="what to run; COMMAND --help lists its arguments")
     t = sub.add_parser(
         "table", help="train the comparison grid and write the table",
         description="Train {DroNet, FADNet} x {CLL, SFL, DFL}, add Constant and Random, write OUT/table.md, "
                     "OUT/table.json and OUT/curves.png.",
-        epilog="examples:\n  python -m dfl.experiments table --out results/real\n"
-               "  python -m dfl.experiments table --data data/synth-64-11 --format synth --out results\n"
-               "  python -m dfl.experiments table --data MY_DRIVES --models fadnet --topologies gaia,nws "
-               "--norms batch,group,local",
+        epilog="examples:\n"
+               "  python -m dfl.experiments table --out results/real\n"
+               "  python -m dfl.experiments table --data data/synth-64-11 --format synth --out results "
+               "--set data.synth_frames=300 --set data.synth_test_frames=400\n"
+               "  python -m dfl.experiments table --data data/hmb3-dev --format dronet --out results/real "
+               "--topologies gaia,nws\n"
+               "  python -m dfl.experiments table --data data/synth-64-11 --format synth --out results "
+               "--models fadnet --norms batch,group,local",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("--data", default=str(DEFAULT_DATA) if DEFAULT_DATA.is_dir() else None,
                    required=not DEFAULT_DATA.is_dir(),
                    help=f"data root with training/ and testing/ (default: {DEFAULT_DATA} when it exists)")
-    t.add_argument("--format", default="dronet", choices=("dronet", "npz", "sim", "synth"), help="data format")
-    t.add_argument("--out", default="results", help="output folder (cells run in OUT/runs/)")
-    t.add_argument("--models", default="dronet,fadnet", help="comma-separated: dronet, fadnet")
-    t.add_argument("--methods", default="cll,sfl,dfl", help="comma-separated: cll, sfl, dfl")
-    t.add_argument("--topologies", default="gaia", help="first one for the main table; more add a DFL comparison")
+    t.add_argument("--format", default="dronet", choices=("dronet", "npz", "sim", "synth"),
+                   help="data format of --data (default %(default)s)")
+    t.add_argument("--out", default="results", help="output folder; cells run in OUT/runs/ (default %(default)s)")
+    t.add_argument("--models", default="dronet,fadnet",
+                   help="comma-separated models: dronet, fadnet (default %(default)s)")
+    t.add_argument("--methods", default="cll,sfl,dfl",
+                   help="comma-separated methods: cll, sfl, dfl (default %(default)s)")
+    t.add_argument("--topologies", default="gaia",
+                   help="comma-separated topology names or .gml paths; the first is the main table's, more add a "
+                        "DFL comparison (default %(default)s)")
     t.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS,
                    help=f"DFL and SFL communication rounds (default {DEFAULT_ROUNDS})")
     t.add_argument("--cll-steps", type=int, default=DEFAULT_CLL_STEPS,
@@ -299,8 +313,10 @@ def main(argv: list[str] | None = None) -> int:
                         "count, rounds x local steps x silos)")
     t.add_argument("--cll-norm", default="batch", choices=("batch", "group", "local", ""),
                    help="model.norm of the CLL cells (default batch, CLL's best; '' = the config's)")
-    t.add_argument("--norms", default="", help="extra DFL cells with these model.norm values, e.g. batch,group,local")
-    t.add_argument("--input-size", type=int, default=64, help="input frames are SIZE x SIZE (default 64)")
+    t.add_argument("--norms", default="",
+                   help="comma-separated model.norm values for extra DFL cells, e.g. batch,group,local "
+                        "(default: none)")
+    t.add_argument("--input-size", type=int, default=64, help="input frames are SIZE x SIZE pixels (default 64)")
     t.add_argument("--config", type=Path, default=None,
                    help="base config for every cell (default: launch/real.yaml, the settings tuned on real frames; "
                         "launch/demo.yaml for --format synth)")

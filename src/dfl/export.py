@@ -145,12 +145,21 @@ def _shape_arg(text: str) -> tuple[int, int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; see the module docstring."""
-    parser = argparse.ArgumentParser(prog="python -m dfl.export", description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", required=True, type=Path, help="checkpoint file (.pt)")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.export", description=__doc__.splitlines()[0],
+        epilog="examples:\n"
+               "  python -m dfl.export --checkpoint runs/demo/model.pt --format onnx --out fadnet.onnx\n"
+               "  python -m dfl.export --checkpoint runs/demo/model.pt --format torchscript --out fadnet.pt",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, type=Path,
+                        help="checkpoint file (.pt): one written by dfl (model.pt of a run) or a bare state_dict")
     parser.add_argument("--format", required=True, choices=FORMATS, help="output format")
-    parser.add_argument("--out", required=True, type=Path, help="output file")
-    parser.add_argument("--model", choices=MODELS, help="model name (needed for a bare state_dict)")
-    parser.add_argument("--input-shape", type=_shape_arg, help="C,H,W (needed for a bare state_dict)")
+    parser.add_argument("--out", required=True, type=Path, help="output file, written atomically")
+    parser.add_argument("--model", choices=MODELS,
+                        help="model name (needed for a bare state_dict; otherwise checked against the checkpoint)")
+    parser.add_argument("--input-shape", type=_shape_arg,
+                        help="C,H,W, e.g. 1,200,200 (needed for a bare state_dict; otherwise checked against the "
+                             "checkpoint)")
     args = parser.parse_args(argv)
 
     checkpoint = read_checkpoint(args.checkpoint)

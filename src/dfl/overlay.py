@@ -406,19 +406,32 @@ def message_bits(model: str, input_size: int, channels: int = 1) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.overlay", description="Compare overlay designs on a topology.")
-    parser.add_argument("--topology", default="gaia", help="built-in name (gaia, nws, geant, exodus, ebone) or a .gml path")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.overlay", description="Compare overlay designs on a topology.",
+        epilog="examples:\n"
+               "  python -m dfl.overlay --topology gaia --model fadnet\n"
+               "  python -m dfl.overlay --topology nws --model-bits 44961717 --compute-ms 25.4\n"
+               "  python -m dfl.overlay --topology gaia --model fadnet --json --save runs/overlays-gaia",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--topology", default="gaia",
+                        help="built-in name (gaia, nws, geant, exodus, ebone) or a .gml path (default %(default)s)")
     parser.add_argument("--model-bits", type=float, default=DEFAULT_MODEL_BITS,
                         help=f"message size M in bits (default: DroNet's {DRONET_PARAMETERS:,} float32 parameters)")
     parser.add_argument("--model", choices=("dronet", "fadnet"),
                         help="take M from this model's real message (parameters plus header) instead")
-    parser.add_argument("--input-size", type=int, default=200, help="input size for --model (default 200)")
-    parser.add_argument("--compute-ms", type=float, default=4.9, help="Tc, ms per local step")
-    parser.add_argument("--local-steps", type=int, default=1, help="s, local steps per round")
-    parser.add_argument("--access-gbps", type=float, default=10.0, help="access-link capacity, up and down")
-    parser.add_argument("--core-gbps", type=float, default=1.0, help="core capacity before sharing by hops")
-    parser.add_argument("--json", action="store_true", help="print the rows as JSON")
-    parser.add_argument("--save", type=Path, help="write each overlay (GML, and PNG with matplotlib) here")
+    parser.add_argument("--input-size", type=int, default=200,
+                        help="input size in pixels (SIZE x SIZE, one channel) for --model (default %(default)s)")
+    parser.add_argument("--compute-ms", type=float, default=4.9,
+                        help="Tc, compute time per local step in ms (default %(default)s)")
+    parser.add_argument("--local-steps", type=int, default=1,
+                        help="s, local steps per round (default %(default)s)")
+    parser.add_argument("--access-gbps", type=float, default=10.0,
+                        help="access-link capacity in Gbit/s, up and down (default %(default)s)")
+    parser.add_argument("--core-gbps", type=float, default=1.0,
+                        help="core-path capacity in Gbit/s before sharing by hops (default %(default)s)")
+    parser.add_argument("--json", action="store_true", help="print the rows as JSON instead of the table")
+    parser.add_argument("--save", type=Path,
+                        help="write each overlay to this folder as TOPOLOGY-DESIGN.gml, and .png with matplotlib")
     args = parser.parse_args(argv)
     if args.model:
         args.model_bits = message_bits(args.model, args.input_size)

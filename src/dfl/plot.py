@@ -151,8 +151,12 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.plot", description="PNGs of a dfl run directory.")
-    parser.add_argument("run_dir", type=Path)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.plot", description="PNGs of a dfl run directory.",
+        epilog="example:\n  python -m dfl.plot runs/demo          # writes runs/demo/plots/*.png",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir", type=Path,
+                        help="run directory with metrics.jsonl and silos/ (output.dir of a dfl run)")
     parser.add_argument("--out", type=Path, help="folder for the PNGs (default RUN_DIR/plots)")
     args = parser.parse_args(argv)
     for path in plot_run(args.run_dir, args.out):

@@ -157,11 +157,15 @@ def simulate(cfg: config.Config, out: Path | None = None) -> dict:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dfl.simulate", description=__doc__.splitlines()[0],
-        epilog="example: python -m dfl.simulate --config launch/demo.yaml --set train.rounds=100 --out runs/sim")
+        epilog="examples:\n"
+               "  python -m dfl.simulate --config launch/demo.yaml --set train.rounds=100 --out runs/sim\n"
+               "  python -m dfl.simulate --config launch/demo.yaml --set model.norm=batch --out runs/sim-batch",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", type=Path, required=True, help="YAML run config (see launch/)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config key, e.g. train.algorithm=gt (repeatable)")
-    parser.add_argument("--out", type=Path, help="write metrics.jsonl and summary.json here")
+                        help="override a config key, value parsed as YAML, e.g. train.algorithm=gt (repeatable)")
+    parser.add_argument("--out", type=Path, help="write metrics.jsonl, summary.json and config.yaml to this folder "
+                             "(default: results are only logged)")
     args = parser.parse_args(argv)
     setup_logging()
     cfg = config.load_config(args.config, args.overrides)

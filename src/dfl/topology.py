@@ -219,15 +219,31 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, *, name: str, distan
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.topology", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="cmd", required=True)
-    conv = sub.add_parser("convert", help="convert a raw GML graph into the committed format")
-    conv.add_argument("src")
-    conv.add_argument("dst")
-    conv.add_argument("--name", required=True)
-    conv.add_argument("--distance-unit", default="km")
-    show = sub.add_parser("show", help="print a topology's silos and link count")
-    show.add_argument("topology")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.topology", description=__doc__.splitlines()[0],
+        epilog="examples:\n"
+               "  python -m dfl.topology show gaia\n"
+               "  python -m dfl.topology convert topologies/geant.gml /tmp/geant.gml --name geant",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="cmd", required=True, help="what to run; COMMAND --help lists its arguments")
+    conv = sub.add_parser(
+        "convert", help="convert a raw GML graph into the committed format",
+        description="Reduce a raw GML graph to the committed format (labels, distances, coordinates) and check "
+                    "that it loads.",
+        epilog="example:\n  python -m dfl.topology convert topologies/geant.gml /tmp/geant.gml --name geant",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    conv.add_argument("src", help="raw GML graph to read (node labels, edge distances, Latitude/Longitude if present)")
+    conv.add_argument("dst", help="where to write the converted topology (.gml)")
+    conv.add_argument("--name", required=True, help="graph name written into the file")
+    conv.add_argument("--distance-unit", default="km",
+                      help="unit of the edge distances, written into the file (default %(default)s)")
+    show = sub.add_parser(
+        "show", help="print a topology's silos and link count",
+        description="Print a topology's silo, link and hop counts, its largest distance, and each silo's rank "
+                    "and label.",
+        epilog="example:\n  python -m dfl.topology show nws",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    show.add_argument("topology", help="built-in name (gaia, nws, geant, exodus, ebone) or a .gml path")
     args = parser.parse_args(argv)
     if args.cmd == "convert":
         topo = convert(args.src, args.dst, name=args.name, distance_unit=args.distance_unit)

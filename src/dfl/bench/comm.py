@@ -50,12 +50,23 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.comm", description=__doc__.splitlines()[0])
-    parser.add_argument("--topologies", default="gaia,nws")
-    parser.add_argument("--designs", default="ring,complete")
-    parser.add_argument("--rounds", type=int, default=30)
-    parser.add_argument("--input-size", type=int, default=32)
-    parser.add_argument("--out", type=Path)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.comm", description=__doc__.splitlines()[0],
+        epilog="example:\n"
+               "  python -m dfl.bench.comm --topologies gaia,nws --designs ring,complete --rounds 30 "
+               "--out bench/comm.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--topologies", default="gaia,nws",
+                        help="comma-separated topology names or .gml paths; each runs once per design "
+                             "(default %(default)s)")
+    parser.add_argument("--designs", default="ring,complete",
+                        help="comma-separated overlay designs: ring, mst, mbst, star, complete (default %(default)s)")
+    parser.add_argument("--rounds", type=int, default=30,
+                        help="rounds per federation; the first min(5, rounds/3) are left out as connection set-up "
+                             "(default %(default)s)")
+    parser.add_argument("--input-size", type=int, default=32,
+                        help="synthetic frames and FADNet's input are SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--out", type=Path, help="also write the result rows as JSON to this file")
     args = parser.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

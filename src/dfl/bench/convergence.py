@@ -87,14 +87,25 @@ def format_summary(s: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.convergence", description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, help="synthetic set with 22 sequences (generated if missing)")
-    parser.add_argument("--rounds", type=int, default=120)
-    parser.add_argument("--eval-every", type=int, default=10)
-    parser.add_argument("--input-size", type=int, default=64)
-    parser.add_argument("--frames", type=int, default=150, help="frames per sequence")
-    parser.add_argument("--target", type=float, help="target RMSE (default: SFL's final RMSE)")
-    parser.add_argument("--out", type=Path, default=Path("bench/convergence"))
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.convergence", description=__doc__.splitlines()[0],
+        epilog="example:\n  python -m dfl.bench.convergence --rounds 120 --out bench/convergence",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path,
+                        help="synthetic set with 22 sequences, generated if missing (default: "
+                             "dfl-bench-synth-SIZE-22-FRAMES in the temporary folder)")
+    parser.add_argument("--rounds", type=int, default=120,
+                        help="communication rounds of each of the three runs (default %(default)s)")
+    parser.add_argument("--eval-every", type=int, default=10,
+                        help="evaluate the test RMSE every K rounds (default %(default)s)")
+    parser.add_argument("--input-size", type=int, default=64,
+                        help="frames are SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--frames", type=int, default=150,
+                        help="training frames per sequence when the set is generated (default %(default)s)")
+    parser.add_argument("--target", type=float, help="target test RMSE (default: SFL's final RMSE)")
+    parser.add_argument("--out", type=Path, default=Path("bench/convergence"),
+                        help="folder for convergence.json, convergence.png and the runs in OUT/runs/ "
+                             "(default %(default)s)")
     args = parser.parse_args(argv)
     data = args.data or Path(tempfile.gettempdir()) / f"dfl-bench-synth-{args.input_size}-22-{args.frames}"
     args.out.mkdir(parents=True, exist_ok=True)

@@ -134,10 +134,16 @@ def markdown_table(timings: list[Timing], num_params: dict[str, int]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; see the module docstring."""
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.inference", description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, default=200, help="input height and width (default 200)")
-    parser.add_argument("--iters", type=int, default=100, help="timed calls per runtime (default 100)")
-    parser.add_argument("--warmup", type=int, default=10, help="untimed calls first (default 10)")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.inference", description=__doc__.splitlines()[0],
+        epilog="example:\n  python -m dfl.bench.inference --size 200 --iters 200 --json bench/inference.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--size", type=int, default=200,
+                        help="input height and width in pixels, one channel (default %(default)s)")
+    parser.add_argument("--iters", type=int, default=100,
+                        help="timed calls per model and runtime (default %(default)s)")
+    parser.add_argument("--warmup", type=int, default=10,
+                        help="untimed calls before the timed ones (default %(default)s)")
     parser.add_argument("--json", type=Path, help="also write the results to this JSON file")
     args = parser.parse_args(argv)
     if args.iters < 1 or args.warmup < 0:

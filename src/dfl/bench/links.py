@@ -77,16 +77,30 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.links", description=__doc__.splitlines()[0])
-    parser.add_argument("--topology", default="gaia")
-    parser.add_argument("--designs", default="ring")
-    parser.add_argument("--rounds", type=int, default=40)
-    parser.add_argument("--warmup", type=int, default=10)
-    parser.add_argument("--input-size", type=int, default=32)
-    parser.add_argument("--model", default="dronet")
-    parser.add_argument("--frames", type=int, default=64, help="synthetic frames per silo")
-    parser.add_argument("--data", type=Path, help="synthetic data folder (generated if missing)")
-    parser.add_argument("--out", type=Path, help="write the rows as JSON here")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.links", description=__doc__.splitlines()[0],
+        epilog="example:\n"
+               "  python -m dfl.bench.links --topology gaia --designs ring,mst,mbst,star,complete --rounds 30 "
+               "--out bench/links-gaia.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--topology", default="gaia",
+                        help="topology name (gaia, nws, geant, exodus, ebone) or a .gml path (default %(default)s)")
+    parser.add_argument("--designs", default="ring",
+                        help="comma-separated overlay designs, one federation each: ring, mst, mbst, star, complete "
+                             "(default %(default)s)")
+    parser.add_argument("--rounds", type=int, default=40, help="rounds per federation (default %(default)s)")
+    parser.add_argument("--warmup", type=int, default=10,
+                        help="first rounds left out of the time-per-round fit (default %(default)s)")
+    parser.add_argument("--input-size", type=int, default=32,
+                        help="synthetic frames and model input are SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--model", default="dronet",
+                        help="model trained, dronet or fadnet; sets the message size (default %(default)s)")
+    parser.add_argument("--frames", type=int, default=64,
+                        help="synthetic training frames per silo (default %(default)s)")
+    parser.add_argument("--data", type=Path,
+                        help="synthetic data folder, generated if missing (default: "
+                             "dfl-bench-synth-SIZE-SILOS-FRAMES in the temporary folder)")
+    parser.add_argument("--out", type=Path, help="also write the result rows as JSON to this file")
     args = parser.parse_args(argv)
     n = topology.load(args.topology).num_silos
     data = args.data or Path(tempfile.gettempdir()) / f"dfl-bench-synth-{args.input_size}-{n}-{args.frames}"

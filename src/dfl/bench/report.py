@@ -55,8 +55,13 @@ def build_report(folder: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.report", description=__doc__.splitlines()[0])
-    parser.add_argument("folder", type=Path)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.report", description=__doc__.splitlines()[0],
+        epilog="example:\n  python -m dfl.bench.report bench          # after make bench; writes bench/results.md",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder", type=Path,
+                        help="benchmark folder (convergence/convergence.json, links-*.json, comm.json, "
+                             "throughput.json, scale.json; missing files are noted); results.md is written there")
     args = parser.parse_args(argv)
     if not args.folder.is_dir():
         raise DflError(f"{args.folder}: no such benchmark folder")

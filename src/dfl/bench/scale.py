@@ -50,11 +50,17 @@ def format_rows(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.scale", description=__doc__.splitlines()[0])
-    parser.add_argument("--topologies", default="gaia,nws,geant")
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--input-size", type=int, default=32)
-    parser.add_argument("--out", type=Path)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.scale", description=__doc__.splitlines()[0],
+        epilog="example:\n  python -m dfl.bench.scale --topologies gaia,nws,geant --out bench/scale.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--topologies", default="gaia,nws,geant",
+                        help="comma-separated topology names or .gml paths, one federation each "
+                             "(default %(default)s)")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds per federation (default %(default)s)")
+    parser.add_argument("--input-size", type=int, default=32,
+                        help="synthetic frames and DroNet's input are SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--out", type=Path, help="also write the result rows as JSON to this file")
     args = parser.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

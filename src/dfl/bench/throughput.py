@@ -72,15 +72,23 @@ def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, in
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.bench.throughput", description=__doc__.splitlines()[0])
-    parser.add_argument("--topology", default="gaia")
-    parser.add_argument("--design", default="ring")
-    parser.add_argument("--model", default="fadnet")
-    parser.add_argument("--rounds", type=int, default=30)
-    parser.add_argument("--input-size", type=int, default=64)
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--frames", type=int, default=64, help="synthetic frames per silo")
-    parser.add_argument("--out", type=Path)
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.bench.throughput", description=__doc__.splitlines()[0],
+        epilog="example:\n  python -m dfl.bench.throughput --topology gaia --rounds 30 --out bench/throughput.json",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--topology", default="gaia",
+                        help="topology name (gaia, nws, geant, exodus, ebone) or a .gml path (default %(default)s)")
+    parser.add_argument("--design", default="ring",
+                        help="overlay design: ring, mst, mbst, star or complete (default %(default)s)")
+    parser.add_argument("--model", default="fadnet", help="model trained, dronet or fadnet (default %(default)s)")
+    parser.add_argument("--rounds", type=int, default=30,
+                        help="rounds of one local step, in both runtimes (default %(default)s)")
+    parser.add_argument("--input-size", type=int, default=64,
+                        help="synthetic frames and model input are SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--batch-size", type=int, default=32, help="minibatch size per silo (default %(default)s)")
+    parser.add_argument("--frames", type=int, default=64,
+                        help="synthetic training frames per silo (default %(default)s)")
+    parser.add_argument("--out", type=Path, help="also write the result row as JSON to this file")
     args = parser.parse_args(argv)
     n = topology.load(args.topology).num_silos
     with tempfile.TemporaryDirectory() as tmp:

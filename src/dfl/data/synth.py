@@ -264,13 +264,25 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; see the module docstring."""
-    parser = _Parser(prog="python -m dfl.data.synth", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, required=True, help="destination folder")
-    parser.add_argument("--silos", type=int, default=11, help="number of silos (training experiments)")
-    parser.add_argument("--frames", type=int, default=500, help="frames per silo")
-    parser.add_argument("--size", type=int, default=200, help="model input size (frames are 1.6x by 1.2x this)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--test-frames", type=int, default=None, help="test frames (default: a quarter of training)")
+    parser = _Parser(
+        prog="python -m dfl.data.synth", description=__doc__.split("\n\n")[0],
+        epilog="examples:\n"
+               "  python -m dfl.data.synth --out data/synth --silos 11 --frames 500 --size 200 --seed 0\n"
+               "  python -m dfl.data.synth --out data/synth-64-11 --silos 11 --frames 300 --size 64 --seed 0 "
+               "--test-frames 400",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True,
+                        help="destination folder; must not exist, be empty, or hold the same set")
+    parser.add_argument("--silos", type=int, default=11,
+                        help="number of silos, one training experiment each (default %(default)s)")
+    parser.add_argument("--frames", type=int, default=500, help="training frames per silo (default %(default)s)")
+    parser.add_argument("--size", type=int, default=200,
+                        help="model input size in pixels, at least 16; frames are 1.6x by 1.2x this "
+                             "(default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="the only source of randomness; same seed, same bytes (default %(default)s)")
+    parser.add_argument("--test-frames", type=int, default=None,
+                        help="test frames (default: a quarter of all training frames)")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="rendering processes (default: one per core; the output does not depend on it)")
     args = parser.parse_args(argv)

@@ -39,11 +39,17 @@ def measure(root: Path, *, fmt: str, size: int, channels: int) -> dict[str, floa
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point; see the module docstring."""
-    parser = argparse.ArgumentParser(prog="python -m dfl.data.throughput", description=__doc__.split("\n\n")[0])
-    parser.add_argument("root", type=Path)
-    parser.add_argument("--fmt", default="dronet", choices=sorted(READERS))
-    parser.add_argument("--size", type=int, default=200)
-    parser.add_argument("--channels", type=int, default=1, choices=(1, 3))
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.data.throughput", description=__doc__.split("\n\n")[0],
+        epilog="example:\n  python -m dfl.data.throughput data/synth-64-11/training --fmt dronet --size 64",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("root", type=Path, help="data folder to read, laid out as --fmt expects")
+    parser.add_argument("--fmt", default="dronet", choices=sorted(READERS),
+                        help="reader for ROOT (default %(default)s)")
+    parser.add_argument("--size", type=int, default=200,
+                        help="frames are read at SIZE x SIZE pixels (default %(default)s)")
+    parser.add_argument("--channels", type=int, default=1, choices=(1, 3),
+                        help="1 for grayscale, 3 for RGB (default %(default)s)")
     args = parser.parse_args(argv)
     rates = measure(args.root, fmt=args.fmt, size=args.size, channels=args.channels)
     print(
