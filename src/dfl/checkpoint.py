@@ -60,27 +60,44 @@ def load(path: str | os.PathLike, identity: dict) -> dict:
     return data
 
 
+def newest_loadable(run_dir: str | os.PathLike, num_silos: int,
+                    identity: dict | None = None) -> tuple[int | None, int | None, list[str]]:
+    """Return ``(newest round every silo's file for loads, newest round on any silo, why newer ones failed)``.
+
+    With ``identity`` every file must match it; without, the files of a round
+    only have to load (what ``dfl status`` and the failure summary ask).
+
+    Raises:
+        DflError: a checkpoint that belongs to another model, topology or overlay.
+    """
+    candidates = set(rounds_on_disk(run_dir, 0))
+    for rank in range(1, num_silos):
+        candidates &= set(rounds_on_disk(run_dir, rank))
+    newest_any = max((r for rank in range(num_silos) for r in rounds_on_disk(run_dir, rank)), default=None)
+    skipped = []
+    for round in sorted(candidates, reverse=True):
+        try:
+            for rank in range(num_silos):
+                path = path_for(run_dir, rank, round)
+                load(path, identity) if identity is not None else read_checkpoint(path)
+        except DflError as exc:
+            if "is for" in str(exc):
+                raise
+            skipped.append(f"round {round} is not complete on disk ({exc})")
+            continue
+        return round, newest_any, skipped
+    return None, newest_any, skipped
+
+
 def last_complete_round(run_dir: str | os.PathLike, identity: dict) -> int | None:
-    """The newest round for which every silo's checkpoint exists and loads.
+    """The newest round for which every silo's checkpoint exists and loads (what resume continues after).
 
     Raises:
         DflError: if a checkpoint belongs to another model, topology or overlay.
     """
-    n = identity["num_silos"]
-    candidates = set(rounds_on_disk(run_dir, 0))
-    for rank in range(1, n):
-        candidates &= set(rounds_on_disk(run_dir, rank))
-    newest_any = max((r for rank in range(n) for r in rounds_on_disk(run_dir, rank)), default=None)
-    for round in sorted(candidates, reverse=True):
-        try:
-            for rank in range(n):
-                load(path_for(run_dir, rank, round), identity)
-        except DflError as exc:
-            if "is for" in str(exc):
-                raise
-            log.warning("round %d is not complete on disk (%s); trying an earlier one", round, exc)
-            continue
-        if newest_any is not None and newest_any > round:
-            log.warning("resuming from round %d; newer checkpoints (up to round %d) are incomplete", round, newest_any)
-        return round
-    return None
+    round, newest_any, skipped = newest_loadable(run_dir, identity["num_silos"], identity)
+    for reason in skipped:
+        log.warning("%s; trying an earlier one", reason)
+    if round is not None and newest_any is not None and newest_any > round:
+        log.warning("resuming from round %d; newer checkpoints (up to round %d) are incomplete", round, newest_any)
+    return round

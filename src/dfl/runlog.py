@@ -1,6 +1,10 @@
-"""Metrics sinks: one JSON object per line, flushed as it is written.
+"""Metrics sinks (one JSON object per line, flushed as it is written) and exit records.
 
-Plots and tables are made from these files, never from log text.
+Plots and tables are made from these files, never from log text. A process
+that fails in a way it can see (a user error, a silent neighbour, a crash)
+leaves ``silos/<name>.exit.json`` saying how, for the launcher's failure
+summary and ``dfl status``; a process killed by a signal leaves nothing, and
+torchrun's report says which signal.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 
@@ -44,6 +49,36 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
         except json.JSONDecodeError:
             continue
     return rows
+
+
+def exit_record_path(run_dir: str | os.PathLike, name: str) -> Path:
+    """Where process ``name`` (``silo_03``, ``server``) records how it failed."""
+    return Path(run_dir) / "silos" / f"{name}.exit.json"
+
+
+def write_exit_record(path: Path, *, rank: int, kind: str, message: str) -> None:
+    """Record a failure: ``kind`` is ``error`` (bad input), ``peer`` (a neighbour failed or went silent),
+    ``group`` (a collective lost the group) or ``crash`` (anything else); never raises."""
+    record = {"rank": rank, "kind": kind, "message": message.splitlines()[0] if message else "", "time": time.time(),
+              "attempt": int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0"))}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(record))
+        os.replace(tmp, path)
+    except OSError:
+        pass  # the failure itself is what matters; the record is a courtesy
+
+
+def read_exit_records(run_dir: str | os.PathLike) -> dict[str, dict]:
+    """Every ``silos/*.exit.json`` of a run, by process name; unreadable ones are skipped."""
+    records = {}
+    for path in sorted((Path(run_dir) / "silos").glob("*.exit.json")):
+        try:
+            records[path.name[: -len(".exit.json")]] = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+    return records
 
 
 def setup_logging(rank: int | None = None, level: int = logging.INFO) -> None:

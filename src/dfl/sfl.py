@@ -41,7 +41,8 @@ from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
-from dfl.silo import capped_test, init_process_group, prepare_data, resolve_config, silo_frames, write_summary
+from dfl.silo import (capped_test, init_process_group, prepare_data, resolve_config, set_exit_record, silo_frames,
+                      write_summary)
 
 log = logging.getLogger("dfl.sfl")
 SERVER = 0
@@ -239,10 +240,10 @@ class Federation:
         for r in range(cfg.train.rounds):
             if self.rank == SERVER:
                 row = self.serve_round(r)
-                self.server_log.write(row)
+                self.server_log.write({**row, "time": time.time()})
             else:
                 row, pending = self.client_round(r, pending)
-                self.log.write(row)
+                self.log.write({**row, "time": time.time()})
             if (r + 1) % cfg.eval.every == 0 or r == cfg.train.rounds - 1:
                 self.evaluate(r, row)
         dist.barrier(group=self.group)
@@ -254,9 +255,13 @@ class Federation:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dfl.sfl", description="Server-based FL (run under torchrun).")
-    parser.add_argument("--config", type=Path)
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.sfl", description="Server-based FL: rank 0 is the server, rank r silo r-1 "
+                                              "(run under torchrun; `dfl sfl` starts them all).",
+        epilog="example: torchrun --standalone --nproc-per-node 12 -m dfl.sfl --config launch/gaia_sfl.yaml")
+    parser.add_argument("--config", type=Path, help="YAML run config (see launch/gaia_sfl.yaml)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, e.g. train.rounds=50 (repeatable)")
     args = parser.parse_args(argv)
     args.resume = None
     if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
@@ -265,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(rank)
     torch.set_num_threads(1)
     cfg = resolve_config(args)
+    set_exit_record(Path(cfg.output.dir), "server" if rank == 0 else f"silo_{rank - 1:02d}")
     init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
     try:
         Federation(cfg, rank, world).train()

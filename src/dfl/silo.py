@@ -51,17 +51,32 @@ from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
-from dfl.runlog import JsonlSink, claim_run_dir, setup_logging
+from dfl.runlog import JsonlSink, claim_run_dir, exit_record_path, setup_logging, write_exit_record
 
 log = logging.getLogger("dfl.silo")
 
+# Where this process records how it failed, once the run directory is known (see entry()).
+_exit_record: Path | None = None
+
+
+def set_exit_record(run_dir: Path, name: str) -> None:
+    """Point failure records at ``run_dir`` for process ``name``, clearing one left by an earlier attempt."""
+    global _exit_record
+    _exit_record = exit_record_path(run_dir, name)
+    _exit_record.unlink(missing_ok=True)
+
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="python -m dfl.silo", description="One DPASGD silo (run under torchrun).")
+    parser = argparse.ArgumentParser(
+        prog="python -m dfl.silo", description="One DPASGD silo (run under torchrun; `dfl run` starts them all).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  torchrun --standalone --nproc-per-node 11 -m dfl.silo --config launch/gaia.yaml\n"
+               "  torchrun --standalone --nproc-per-node 11 -m dfl.silo --resume runs/gaia")
     parser.add_argument("--config", type=Path, help="YAML run config (see launch/)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key, e.g. train.rounds=50 (repeatable)")
-    parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    parser.add_argument("--resume", type=Path, metavar="RUN_DIR",
+                        help="continue the run in RUN_DIR (its config.yaml) from the last round every silo checkpointed")
     return parser.parse_args(argv)
 
 
@@ -206,7 +221,7 @@ class Silo:
 
     def after_round(self, res: RoundResult) -> None:
         cfg = self.cfg
-        row = {"round": res.round, "wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s,
+        row = {"round": res.round, "time": time.time(), "wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s,
                **{k: v for k, v in asdict(res).items() if k != "round"}}
         self.silo_log.write(row)
         last = res.round == cfg.train.rounds - 1
@@ -322,16 +337,19 @@ def write_process_report(path: Path, startup_s: float) -> None:
 
 
 def inject_fault(rank: int, round: int) -> None:
-    """Fault injection for tests and drills: ``DFL_FAULT=ACTION:RANK:ROUND``.
+    """Fault injection for tests and drills: ``DFL_FAULT=ACTION:RANK:ROUND[:always]``.
 
     After ``ROUND`` completes, silo ``RANK`` sends itself SIGKILL (``kill``) or
     SIGSTOP (``stop``), on the first attempt only, so a group restarted by
-    ``torchrun --max-restarts`` runs clean.
+    ``torchrun --max-restarts`` runs clean; with ``:always``, on every attempt
+    (restarts that cannot help).
     """
     spec = os.environ.get("DFL_FAULT")
-    if not spec or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0:
+    if not spec:
         return
-    action, at_rank, at_round = spec.split(":")
+    action, at_rank, at_round, *always = spec.split(":")
+    if always != ["always"] and int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0:
+        return
     if int(at_rank) == rank and int(at_round) == round:
         log.warning("DFL_FAULT: %s after round %d", action, round)
         logging.shutdown()
@@ -359,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(rank)
     torch.set_num_threads(1)  # many silos share few cores
     cfg = resolve_config(args)
+    set_exit_record(Path(cfg.output.dir), f"silo_{rank:02d}")
     resume = args.resume is not None or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
     init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
     try:
@@ -369,22 +388,34 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _record(kind: str, message: str) -> None:
+    if _exit_record is not None:
+        write_exit_record(_exit_record, rank=int(os.environ.get("RANK", "-1")), kind=kind, message=message)
+
+
 def entry(main_fn=None, argv: list[str] | None = None) -> None:
-    """Run ``main_fn``; user errors and failed peers become one line and a non-zero exit."""
+    """Run ``main_fn``; user errors and failed peers become one line, an exit record and a non-zero exit."""
     try:
         sys.exit((main_fn or main)(argv))
     except DflError as exc:
+        _record("error", str(exc))
         print(f"error: silo {os.environ.get('RANK', '?')}: {exc}", file=sys.stderr)
         os._exit(2)  # skip gloo teardown, which can hang on a half-built group
     except PeerFailure as exc:
+        _record("peer", str(exc))
         print(f"error: {exc}", file=sys.stderr)
         os._exit(1)
     except RuntimeError as exc:
         if "gloo" not in str(exc).lower() and "connection" not in str(exc).lower():
+            _record("crash", f"{type(exc).__name__}: {exc}")
             raise
         # A collective (setup, evaluation) lost a peer: the peer's own log says why.
+        _record("group", f"lost the group ({gloo_reason(exc)})")
         print(f"error: silo {os.environ.get('RANK', '?')}: lost the group ({gloo_reason(exc)})", file=sys.stderr)
         os._exit(1)
+    except Exception as exc:
+        _record("crash", f"{type(exc).__name__}: {exc}")
+        raise
 
 
 if __name__ == "__main__":
