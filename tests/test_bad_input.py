@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -243,21 +241,6 @@ def test_truncated_newest_checkpoint_falls_back(tmp_path, caplog):
 
 
 # ---------------------------------------------------------------------------- launch
-
-
-def test_run_directory_held_by_a_live_federation(tmp_path):
-    from dfl.runlog import claim_run_dir
-
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
-    try:
-        (tmp_path / ".lock").write_text(f"{holder.pid}\n")
-        with pytest.raises(DflError, match=f"in use by another federation \\(pid {holder.pid}\\)"):
-            claim_run_dir(tmp_path)
-    finally:
-        holder.kill()
-        holder.wait()
-    claim_run_dir(tmp_path)  # a dead holder's lock is taken over
-    assert (tmp_path / ".lock").read_text().strip() == str(os.getpid())
 
 
 def test_unknown_model_name():

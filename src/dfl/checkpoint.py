@@ -7,10 +7,23 @@ records the model, parameter count, topology, overlay and round; a file that
 does not match the run is refused. A round counts as complete only when every
 silo's file for it loads; a truncated newest file makes resume fall back to the
 previous complete round, and say so.
+
+Each file also carries a hash of the resolved config sections that shape the
+training (topology, links, model, data, train, sfl) and those sections
+themselves, so resuming with another learning rate, seed, data set or round
+count is refused naming the key. Evaluation, checkpoint, comm and output
+settings may change on resume.
+
+Retention: a silo keeps its ``keep`` newest files and, beyond them, every file
+from the newest round it knows every silo has reached (no silo runs more rounds
+ahead than the overlay's diameter) onwards, so pruning can never leave resume
+without a round that is complete on every silo.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 import re
@@ -24,6 +37,31 @@ from dfl.models import read_checkpoint, write_atomically
 log = logging.getLogger(__name__)
 
 IDENTITY_KEYS = ("model", "num_parameters", "topology", "overlay", "num_silos")
+HASHED_SECTIONS = ("topology", "links", "model", "data", "train", "sfl")
+
+
+class CheckpointMismatch(DflError):
+    """A checkpoint that belongs to another run (model, topology, overlay or config)."""
+
+
+def config_identity(cfg) -> dict:
+    """``config_hash`` and ``config`` (JSON of the hashed sections) for a run's checkpoint identity."""
+    from dfl.config import to_dict
+
+    sections = {k: v for k, v in to_dict(cfg).items() if k in HASHED_SECTIONS}
+    text = json.dumps(sections, sort_keys=True)
+    return {"config_hash": hashlib.sha256(text.encode()).hexdigest()[:16], "config": text}
+
+
+def _differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{key}.")
+        elif a != b:
+            out.append(f"{prefix}{key} {a!r} there, {b!r} here")
+    return out
 _ROUND = re.compile(r"round_(\d+)\.pt$")
 
 
@@ -35,12 +73,27 @@ def path_for(run_dir: str | os.PathLike, rank: int, round: int) -> Path:
     return silo_dir(run_dir, rank) / f"round_{round:06d}.pt"
 
 
-def save(run_dir: str | os.PathLike, rank: int, round: int, identity: dict, state: dict, *, keep: int) -> Path:
-    """Write silo ``rank``'s checkpoint after ``round`` and prune older ones beyond ``keep``."""
+def save(run_dir: str | os.PathLike, rank: int, round: int, identity: dict, state: dict, *, keep: int,
+         reached_by_all: int | None = None) -> Path:
+    """Write silo ``rank``'s checkpoint after ``round``; prune older ones beyond ``keep``.
+
+    ``reached_by_all``: a round every silo has finished by now. The newest of
+    this silo's files at or before it (the anchor) and every newer one are
+    kept, so some round stays complete on every silo whatever the others have
+    pruned; ``keep`` is then a minimum (about ``max_skew / every + 1`` files).
+    """
     path = path_for(run_dir, rank, round)
     write_atomically(path, lambda tmp: torch.save({**identity, "round": round, "rank": rank, **state}, tmp))
-    for old in rounds_on_disk(run_dir, rank)[:-keep]:
-        path_for(run_dir, rank, old).unlink(missing_ok=True)
+    on_disk = rounds_on_disk(run_dir, rank)
+    # Newer files than the anchor may become the anchor of a later save, so only older ones may go.
+    # (With no anchor yet, nothing older is known to be on every silo, so nothing may go.)
+    if reached_by_all is None:
+        anchor = on_disk[-1]
+    else:
+        anchor = max((r for r in on_disk if r <= reached_by_all), default=-1)
+    for old in on_disk[:-keep]:
+        if old < anchor:
+            path_for(run_dir, rank, old).unlink(missing_ok=True)
     return path
 
 
@@ -56,7 +109,14 @@ def load(path: str | os.PathLike, identity: dict) -> dict:
     data = read_checkpoint(path)
     for key in IDENTITY_KEYS:
         if data.get(key) != identity[key]:
-            raise DflError(f"checkpoint {path} is for {key} {data.get(key)!r}, this run has {identity[key]!r}")
+            raise CheckpointMismatch(f"checkpoint {path} is for {key} {data.get(key)!r}, this run has {identity[key]!r}")
+    if "config_hash" in identity and data.get("config_hash") != identity["config_hash"]:
+        if data.get("config") is None:
+            raise CheckpointMismatch(f"checkpoint {path} carries no config hash (written by an older dfl); "
+                                     "start afresh with --overwrite")
+        diff = _differences(json.loads(data["config"]), json.loads(identity["config"]))
+        raise CheckpointMismatch(f"checkpoint {path} was written with another config: {'; '.join(diff[:3])}"
+                                 + (f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""))
     return data
 
 
@@ -80,9 +140,9 @@ def newest_loadable(run_dir: str | os.PathLike, num_silos: int,
             for rank in range(num_silos):
                 path = path_for(run_dir, rank, round)
                 load(path, identity) if identity is not None else read_checkpoint(path)
+        except CheckpointMismatch:
+            raise
         except DflError as exc:
-            if "is for" in str(exc):
-                raise
             skipped.append(f"round {round} is not complete on disk ({exc})")
             continue
         return round, newest_any, skipped

@@ -44,7 +44,7 @@ _FAILURE = re.compile(r"^\s*rank\s*:\s*(\d+) \(local_rank.*?\n\s*exitcode\s*:\s*
 
 
 def torchrun_command(cfg_path: Path | None, overrides: list[str], resume: Path | None, num_silos: int,
-                     max_restarts: int, module: str = "dfl.silo") -> list[str]:
+                     max_restarts: int, module: str = "dfl.silo", overwrite: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(num_silos)]
     if max_restarts:
         cmd += ["--max-restarts", str(max_restarts)]
@@ -53,6 +53,8 @@ def torchrun_command(cfg_path: Path | None, overrides: list[str], resume: Path |
         cmd += ["--config", str(cfg_path)]
     if resume is not None:
         cmd += ["--resume", str(resume)]
+    if overwrite:
+        cmd += ["--overwrite"]
     for item in overrides:
         cmd += ["--set", item]
     return cmd
@@ -161,7 +163,7 @@ def failure_summary(run_dir: Path, cfg: config.Config, *, code: int, module: str
     lines = [head] if interrupted else [head, f"dfl:   first failure: {failure['text']}"]
     resume = None
     if module == "dfl.sfl":
-        lines.append("dfl:   SFL keeps no checkpoints; run it again with: " + shlex.join(rerun))
+        lines.append("dfl:   SFL keeps no checkpoints; run it again with: " + shlex.join([*rerun, "--overwrite"]))
         complete = None
     else:
         try:
@@ -198,13 +200,23 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     else:
         cfg = config.load_config(args.config, args.overrides)
         cfg_path = args.config
-    n = topology.load(cfg.topology.name).num_silos + extra_ranks
-    cmd = torchrun_command(cfg_path, args.overrides, args.resume, n, args.max_restarts, module)
+    from dfl import rundir
+    from dfl.silo import preflight
+
+    num_silos = topology.load(cfg.topology.name).num_silos
+    preflight(cfg, num_silos)
+    run_dir = Path(cfg.output.dir)
+    if (pid := rundir.holder(run_dir)) is not None:
+        raise DflError(f"run directory {run_dir} is in use by another federation (pid {pid}); "
+                       "pick another output.dir or stop that run")
+    if args.resume is None and not args.overwrite:
+        rundir.refuse_reuse(run_dir)
+    n = num_silos + extra_ranks
+    cmd = torchrun_command(cfg_path, args.overrides, args.resume, n, args.max_restarts, module, args.overwrite)
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
     # one machine: keep gloo on loopback unless the user picked an interface
     env.setdefault("GLOO_SOCKET_IFNAME", "lo")
-    run_dir = Path(cfg.output.dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / FAILURE_FILE).unlink(missing_ok=True)
     report_path = run_dir / REPORT_FILE
@@ -249,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override one config key (dotted, e.g. train.rounds=50); repeatable")
         p.add_argument("--show-torchrun", action="store_true",
                        help="also show torchrun's own output on the terminal (it always goes to RUN_DIR/torchrun.log)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="start afresh even if output.dir holds another run, removing that run's state "
+                            "(without it such a directory is refused)")
 
     p = sub.add_parser("run", help="train a DFL federation on this machine", formatter_class=raw,
                        description="Train a peer-to-peer (DPASGD) federation: one torchrun process per silo of "

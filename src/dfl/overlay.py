@@ -321,6 +321,17 @@ def cycle_time(overlay: nx.DiGraph) -> CycleTime:
     return max_cycle_mean(weight_matrix(overlay))
 
 
+def diameter(overlay: nx.DiGraph) -> int:
+    """The most overlay hops between two silos, following edge directions.
+
+    A DPASGD round needs every in-neighbour's message of that round, so no
+    silo can run more rounds ahead of another than this (checkpoint retention
+    relies on it).
+    """
+    check_strongly_connected(overlay)
+    return max(max(lengths.values()) for _, lengths in nx.shortest_path_length(overlay))
+
+
 def star_round_ms(overlay: nx.DiGraph) -> float:
     """One server round on a star: download, a client's ``s * Tc``, upload.
 

@@ -86,29 +86,3 @@ def setup_logging(rank: int | None = None, level: int = logging.INFO) -> None:
     prefix = f"[silo {rank:02d}] " if rank is not None else ""
     logging.basicConfig(level=level, stream=sys.stderr, force=True,
                         format=f"%(asctime)s {prefix}%(levelname)s %(message)s", datefmt="%H:%M:%S")
-
-
-def claim_run_dir(run_dir: Path) -> Path:
-    """Mark ``run_dir`` as in use by this process; refuse one a live federation holds.
-
-    Two federations writing one run directory would interleave metrics and
-    overwrite each other's checkpoints. A lock left by a dead process (a
-    crash, or the attempt before a ``torchrun`` restart) is taken over.
-    """
-    import psutil
-
-    from dfl.errors import DflError
-
-    lock = Path(run_dir) / ".lock"
-    if lock.exists():
-        try:
-            pid = int(lock.read_text().split()[0])
-        except (ValueError, IndexError, OSError):
-            pid = -1
-        if pid != os.getpid() and pid > 0 and psutil.pid_exists(pid):
-            raise DflError(f"run directory {run_dir} is in use by another federation (pid {pid}); "
-                           "pick another output.dir or stop that run")
-    tmp = lock.with_name(f".lock.{os.getpid()}")
-    tmp.write_text(f"{os.getpid()}\n")
-    os.replace(tmp, lock)
-    return lock

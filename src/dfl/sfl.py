@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from dfl import config, mixing, overlay, topology
+from dfl import config, mixing, overlay, rundir, topology
 from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
@@ -70,7 +70,7 @@ def star_view(star: nx.DiGraph, rank: int, num_silos: int) -> mixing.OverlayView
 class Federation:
     """What every SFL process builds from the config."""
 
-    def __init__(self, cfg: config.Config, rank: int, world: int) -> None:
+    def __init__(self, cfg: config.Config, rank: int, world: int, overwrite: bool = False) -> None:
         self.cfg, self.rank = cfg, rank
         topo = topology.load(cfg.topology.name)
         if world != topo.num_silos + 1:
@@ -93,6 +93,8 @@ class Federation:
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
         if rank == SERVER:
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            self.lock = rundir.claim(self.run_dir)
+            rundir.clear(self.run_dir) if overwrite else rundir.refuse_reuse(self.run_dir)
             prepare_data(cfg, self.num_silos)
             config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
@@ -262,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", type=Path, help="YAML run config (see launch/gaia_sfl.yaml)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key, e.g. train.rounds=50 (repeatable)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh in an output.dir that holds another run, removing that run's state")
     args = parser.parse_args(argv)
     args.resume = None
     if "RANK" not in os.environ or "WORLD_SIZE" not in os.environ:
@@ -273,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     set_exit_record(Path(cfg.output.dir), "server" if rank == 0 else f"silo_{rank - 1:02d}")
     init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
     try:
-        Federation(cfg, rank, world).train()
+        Federation(cfg, rank, world, overwrite=args.overwrite).train()
     finally:
         dist.destroy_process_group()
     return 0

@@ -39,7 +39,7 @@ import psutil
 import torch
 import torch.distributed as dist
 
-from dfl import checkpoint, config, mixing, overlay, topology
+from dfl import checkpoint, config, mixing, overlay, rundir, topology
 from dfl.comm import Mixer, PeerFailure, gloo_reason
 from dfl.data import Frames, load_frames, partition
 from dfl.delay import DelayParams
@@ -51,7 +51,7 @@ from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
-from dfl.runlog import JsonlSink, claim_run_dir, exit_record_path, setup_logging, write_exit_record
+from dfl.runlog import JsonlSink, exit_record_path, setup_logging, write_exit_record
 
 log = logging.getLogger("dfl.silo")
 
@@ -77,6 +77,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="override a config key, e.g. train.rounds=50 (repeatable)")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR",
                         help="continue the run in RUN_DIR (its config.yaml) from the last round every silo checkpointed")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh in an output.dir that holds another run, removing that run's state")
     return parser.parse_args(argv)
 
 
@@ -105,6 +107,34 @@ def prepare_data(cfg: config.Config, num_silos: int) -> None:
                        size=cfg.data.input_size, seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
     read_split(cfg, cfg.data.train)
     read_split(cfg, cfg.data.test)
+
+
+def preflight(cfg: config.Config, num_silos: int) -> None:
+    """Check what every silo would refuse, in one process, before any silo starts (``dfl run`` calls it).
+
+    The data's labels are listed (not decoded): a missing folder, a malformed
+    label file or a missing image is one line here rather than N failed processes.
+
+    Raises:
+        DflError: naming the key, file or silo.
+    """
+    from dfl.data.loader import READERS
+
+    lam = cfg.eval.silos
+    if lam is not None and any(not 0 <= s < num_silos for s in lam):
+        raise DflError(f"eval.silos lists {lam}; silos are 0..{num_silos - 1}")
+    root = Path(cfg.data.root)
+    if root.exists() and not root.is_dir():
+        raise DflError(f"data.root {root} is a file; it must be the folder holding {cfg.data.train}/ and "
+                       f"{cfg.data.test}/")
+    if cfg.data.format == "synth":
+        return  # generated on first use
+    fmt = cfg.data.format
+    for key, split in (("data.train", cfg.data.train), ("data.test", cfg.data.test)):
+        path = root / split
+        if not path.exists():
+            raise DflError(f"{key}: {path} does not exist (data.root {root})")
+        READERS[fmt](path)
 
 
 def read_split(cfg: config.Config, split: str) -> Frames:
@@ -138,7 +168,7 @@ def capped_test(cfg: config.Config) -> Frames:
 class Silo:
     """Everything one rank builds from the config, then trains."""
 
-    def __init__(self, cfg: config.Config, rank: int, world: int, resume: bool) -> None:
+    def __init__(self, cfg: config.Config, rank: int, world: int, resume: bool, overwrite: bool = False) -> None:
         self.cfg, self.rank, self.world = cfg, rank, world
         self.run_dir = Path(cfg.output.dir)
         topo = topology.load(cfg.topology.name)
@@ -161,13 +191,19 @@ class Silo:
         self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
         self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
                          "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,
-                         "input_shape": list(input_shape), "norm": cfg.model.norm, "algorithm": cfg.train.algorithm}
+                         "input_shape": list(input_shape), "norm": cfg.model.norm, "algorithm": cfg.train.algorithm,
+                         **checkpoint.config_identity(cfg)}
+        # No silo can be more rounds ahead of another than the overlay's diameter (each round needs every
+        # in-neighbour's message of that round), so a checkpoint that old exists on every silo.
+        self.max_skew = overlay.diameter(self.overlay)
 
         # Collectives (evaluation, barriers) get their own group, apart from the exchange.
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
         if rank == 0:
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            self.lock = claim_run_dir(self.run_dir)
+            self.lock = rundir.claim(self.run_dir)
+            if not resume:
+                rundir.clear(self.run_dir) if overwrite else rundir.refuse_reuse(self.run_dir)
             prepare_data(cfg, world)
             if not resume:
                 config.dump(cfg, self.run_dir / "config.yaml")
@@ -180,7 +216,7 @@ class Silo:
         self.train_mean = float(np.mean(train_all.angles))
         lam = cfg.eval.silos
         if lam is not None and any(not 0 <= s < world for s in lam):
-            raise DflError(f"eval.silos lists {lam}; silos are 0..{world - 1}")
+            raise DflError(f"eval.silos lists {lam}; silos are 0..{world - 1}")  # also in preflight
         self.eval_weight = 1.0 if lam is None or rank in lam else 0.0
 
         self.trainer = LocalTrainer.from_config(self.model, self.frames, cfg.train, seed=cfg.train.seed * 1_000 + rank,
@@ -205,7 +241,13 @@ class Silo:
         dist.broadcast(found, src=0, group=self.group)
         r = int(found[0])
         if r < 0:
-            log.info("no complete checkpoint in %s; starting from round 0", self.run_dir)
+            on_disk = {rank: checkpoint.rounds_on_disk(self.run_dir, rank) for rank in range(self.world)}
+            if any(on_disk.values()):  # work exists but no round of it is on every silo: never drop it silently
+                newest = ", ".join(f"silo {k}: {v[-1] if v else 'none'}" for k, v in on_disk.items())
+                raise DflError(f"{self.run_dir}: no round is checkpointed on every silo (newest per silo: {newest}); "
+                               "refusing to restart from round 0 over them (use --overwrite to start afresh)")
+            if self.rank == 0:
+                log.warning("no checkpoint in %s yet; starting from round 0", self.run_dir)
             return
         state = checkpoint.load(checkpoint.path_for(self.run_dir, self.rank, r), self.identity)
         with torch.no_grad():
@@ -233,7 +275,8 @@ class Silo:
         if cfg.checkpoint.every and ((res.round + 1) % cfg.checkpoint.every == 0 or last):
             state = {"params": self.message.payload.clone(), "trainer": self.trainer.state_dict(),
                      "virtual_s": self.links.virtual_s, "wall_s": self.links.wall_s()}
-            checkpoint.save(self.run_dir, self.rank, res.round, self.identity, state, keep=cfg.checkpoint.keep)
+            checkpoint.save(self.run_dir, self.rank, res.round, self.identity, state, keep=cfg.checkpoint.keep,
+                            reached_by_all=res.round - self.max_skew - 1)
         inject_fault(self.rank, res.round)
 
     def evaluate(self, round: int, row: dict) -> None:
@@ -306,7 +349,7 @@ class Silo:
                           "overlay": self.cfg.topology.overlay})
         write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.cycle_ms,
                       num_silos=self.world, cfg=self.cfg, num_parameters=self.identity["num_parameters"])
-        self.lock.unlink(missing_ok=True)
+        self.lock.release()
 
 
 def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: float, *, cycle_ms: float,
@@ -381,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     resume = args.resume is not None or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
     init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
     try:
-        silo = Silo(cfg, rank, world, resume)
+        silo = Silo(cfg, rank, world, resume, overwrite=args.overwrite)
         silo.train()
     finally:
         dist.destroy_process_group()

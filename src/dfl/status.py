@@ -10,7 +10,8 @@ model, the last round every silo has a complete checkpoint for, and while it
 runs an estimate of the time left from the recent round rate. It only reads
 the files a run writes (``config.yaml``, ``silos/*.jsonl``, ``metrics.jsonl``,
 ``summary.json``, ``checkpoints/``, ``silos/*.exit.json``, ``failure.json``,
-``.lock``) and never changes them, so it is safe beside a live run.
+``.lock``) and never changes them, so it is safe beside a live run ("running"
+means a live process holds the run's lock, see :mod:`dfl.rundir`).
 
 The same description of a failure is what ``dfl run`` prints when a
 federation fails (:func:`describe_record`, :func:`process_label`).
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import yaml
 
+from dfl import rundir
 from dfl.errors import DflError, run_cli
 from dfl.runlog import read_exit_records, read_jsonl
 
@@ -68,23 +70,6 @@ def describe_record(record: dict) -> str:
     if record.get("kind") == "peer" and "(the peer is silent)" in message:
         how = "timed out on a neighbour"
     return f"{how}: {message}" if message else how
-
-
-def _lock_holder(run_dir: Path) -> int | None:
-    """The pid holding the run's lock if that process is alive (and is the one that took it)."""
-    import psutil
-
-    lock = run_dir / ".lock"
-    try:
-        pid = int(lock.read_text().split()[0])
-        taken = lock.stat().st_mtime
-    except (OSError, ValueError, IndexError):
-        return None
-    try:
-        alive = psutil.Process(pid).create_time() <= taken + 1.0  # not a later process reusing the pid
-    except psutil.Error:
-        return None
-    return pid if alive else None
 
 
 def _rate(rows: list[dict]) -> float | None:
@@ -135,7 +120,7 @@ def read_status(run_dir: str | os.PathLike, *, now: float | None = None) -> dict
     summary = _read_json(run_dir / "summary.json")
     failure = _read_json(run_dir / FAILURE_FILE)
     records = read_exit_records(run_dir)
-    pid = _lock_holder(run_dir)
+    pid = rundir.holder(run_dir)
 
     done = [s["round"] for s in silos if s["round"] is not None]
     slowest = min(done) if len(done) == len(silos) and done else None
