@@ -44,18 +44,27 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
     steps = steps or cfg.train.rounds * cfg.train.local_steps * num_silos
     if steps < 1:
         raise DflError(f"--steps must be >= 1, got {steps}")
+    if eval_every is not None and eval_every < 0:
+        raise DflError(f"--eval-every must be >= 1, got {eval_every}")
     run_dir = Path(cfg.output.dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise DflError(f"output.dir {run_dir} is a file, not a folder")
+    # Everything that can refuse the run (data, model, trainer) comes before output.dir is made, so a
+    # refused run leaves no empty or half-written run folder behind.
     prepare_data(cfg, num_silos)
     train, test = read_split(cfg, cfg.data.train), capped_test(cfg)
-    config.dump(cfg, run_dir / "config.yaml")
-
     input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
     torch.manual_seed(cfg.train.seed)
     model = build(cfg.model.name, input_shape, cfg.model.norm)
     trainer = LocalTrainer.from_config(model, train, cfg.train, seed=cfg.train.seed, total_steps=steps, federated=False)
     steps_per_epoch = max(1, len(train) // trainer.sampler.batch_size)
     eval_every = eval_every or max(1, steps // 10)
+
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DflError(f"output.dir {run_dir}: cannot create it ({exc.strerror or exc})") from None
+    config.dump(cfg, run_dir / "config.yaml")
     sink = JsonlSink(run_dir / "metrics.jsonl")
     log.info("CLL: %s on %d pooled frames from %d silos, %d steps (%.1f epochs), eval every %d", cfg.model.name,
              len(train), num_silos, steps, steps / steps_per_epoch, eval_every)

@@ -3,14 +3,19 @@
     cfg = load_config("launch/gaia.yaml", overrides=["train.rounds=50", "links.mode=none"])
 
 Unknown keys and bad values raise :class:`~dfl.errors.DflError` naming the
-dotted key (``links.core_gbps must be > 0``). :func:`dump` writes the resolved
-config back as YAML, which is what a run directory keeps as ``config.yaml``.
+dotted key (``links.core_gbps must be > 0``). A file that is not a UTF-8 YAML
+mapping (empty, a list, binary, UTF-16, a directory) or that gives a key twice
+is refused the same way, on one line naming the file and, where yaml knows it,
+the line. :func:`dump` writes the resolved config back as YAML, which is what a
+run directory keeps as ``config.yaml``.
 """
 
 from __future__ import annotations
 
+import codecs
 import dataclasses
 import os
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -223,6 +228,13 @@ class Config:
     output: OutputConfig = field(default_factory=OutputConfig)
 
 
+# PyYAML reads YAML 1.1, whose floats need a dot and a signed exponent: there ``1e-4`` (and ``1.0e4``) is
+# the *string* '1e-4', while YAML 1.2 and most people read a number. Float fields therefore also take a
+# string of that exponent form, from files and --set alike (a quoted "1e-4" too, which cannot be told
+# apart once loaded); any other string for a float field stays an error.
+_EXPONENT_FLOAT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
 def _check_type(key: str, value, hint):
     """Coerce YAML scalars to the annotated type; refuse what does not fit."""
     origin = typing.get_origin(hint)
@@ -237,13 +249,18 @@ def _check_type(key: str, value, hint):
             try:
                 return _check_type(key, value, arg)
             except DflError as exc:
-                errors.append(exc)
-        raise errors[0]
+                errors.append((arg, exc))
+        # a mapping given for ``str | dict`` is wrong inside: say what, not that it is no string
+        for arg, exc in errors:
+            if isinstance(value, typing.get_origin(arg) or arg):
+                raise exc
+        raise errors[0][1]
     if origin is dict:
         key_type, value_type = typing.get_args(hint)
         if not isinstance(value, dict):
             raise DflError(f"{key} must be a mapping, got {value!r}")
-        return {_check_type(f"{key}", k, key_type): _check_type(f"{key}.{k}", v, value_type) for k, v in value.items()}
+        return {_check_type(f"{key} key", k, key_type): _check_type(f"{key}.{k}", v, value_type)
+                for k, v in value.items()}
     if origin is list:
         (item,) = typing.get_args(hint)
         if not isinstance(value, list):
@@ -258,6 +275,8 @@ def _check_type(key: str, value, hint):
             raise DflError(f"{key} must be an integer, got {value!r}")
         return value
     if hint is float:
+        if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value.strip()):
+            return float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise DflError(f"{key} must be a number, got {value!r}")
         return float(value)
@@ -280,7 +299,8 @@ def _build(cls, data: dict, prefix: str):
             raise DflError(f"unknown config key '{dotted}'")
         hint = hints[key]
         if dataclasses.is_dataclass(hint):
-            kwargs[key] = _build(hint, value or {}, f"{dotted}.")
+            # an empty section (``train:``) means its defaults; ``train: 0`` or ``train: []`` is refused
+            kwargs[key] = _build(hint, {} if value is None else value, f"{dotted}.")
         else:
             kwargs[key] = _check_type(dotted, value, hint)
     try:
@@ -289,8 +309,119 @@ def _build(cls, data: dict, prefix: str):
         raise DflError(f"{prefix.rstrip('.') or 'config'}: {exc}") from None
 
 
-def _parse_scalar(text: str):
-    return yaml.safe_load(text) if text.strip() else ""
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping.
+
+    Plain YAML loading keeps the last of two equal keys and drops the other without a word, so a second
+    ``train:`` section (or ``lr`` twice in one) would silently lose settings.
+    """
+
+    def construct_document(self, node):
+        self._refuse_duplicates(node, "", set())
+        return super().construct_document(node)
+
+    def _refuse_duplicates(self, node, prefix: str, walked: set) -> None:
+        if id(node) in walked:  # an alias: its node was checked where it was anchored (and may recurse)
+            return
+        walked.add(id(node))
+        if isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                self._refuse_duplicates(item, f"{prefix.rstrip('.')}[{i}].", walked)
+        if not isinstance(node, yaml.MappingNode):
+            return
+        first_line = {}
+        for key_node, value_node in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue  # ``<<: *base`` is there to be overridden
+            name = "?"
+            if isinstance(key_node, yaml.ScalarNode):
+                # compare constructed keys: 1 and 0x1 are one key to the dict yaml builds, as are lr and 'lr'
+                key = self.construct_object(key_node)
+                name, line = str(key), key_node.start_mark.line + 1
+                if key in first_line:
+                    raise DflError(f"duplicate key '{prefix}{name}' on lines {first_line[key]} and {line} "
+                                   "(YAML would silently keep only the last)")
+                first_line[key] = line
+            self._refuse_duplicates(value_node, f"{prefix}{name}.", walked)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _yaml_problem(exc: yaml.YAMLError, text: str) -> str:
+    """yaml's complaint on one line, keeping its line and column (its own message spans several lines)."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        mark = exc.problem_mark or exc.context_mark
+        what = ", ".join(_one_line(part) for part in (exc.context, exc.problem) if part) or "syntax error"
+        if "'\\t'" in what:
+            what += " (YAML indents with spaces, not tabs)"
+        return f"at line {mark.line + 1}, column {mark.column + 1}: {what}" if mark else what
+    if isinstance(exc, yaml.reader.ReaderError):  # a control character; position counts characters of text
+        line = text.count("\n", 0, exc.position) + 1
+        code = exc.character if isinstance(exc.character, int) else ord(exc.character)
+        return f"at line {line}: control character U+{code:04X} is not allowed in YAML"
+    return _one_line(exc)
+
+
+# Byte-order marks of the encodings a text editor may save in; UTF-32's come first, as UTF-16's are prefixes.
+_BOMS = ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
+         (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16"))
+
+
+def _decode(raw: bytes) -> str:
+    """The text of a config file, which must be UTF-8 (a UTF-8 byte-order mark is dropped)."""
+    for bom, encoding in _BOMS:
+        if raw.startswith(bom):
+            raise DflError(f"is {encoding} text; a config must be UTF-8 (save it as UTF-8)")
+    if b"\0" in raw:
+        # UTF-16 without a byte-order mark has a zero byte beside every ASCII character
+        kind = "UTF-16 text" if raw.count(b"\0") * 3 >= len(raw) else "a binary file"
+        raise DflError(f"is {kind}, not a YAML text file; a config must be UTF-8")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise DflError(f"is not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); a config must be UTF-8, "
+                       "not binary, Latin-1 or UTF-16") from None
+
+
+def _kind(value) -> str:
+    names = {list: "a list", str: "a string", bool: "a boolean", int: "a number", float: "a number"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _read_yaml(path: Path) -> dict:
+    """The mapping of sections a config file holds; anything else is a :class:`DflError` (without the path)."""
+    if path.is_dir():
+        raise DflError("cannot read config (it is a directory, not a YAML file)")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DflError(f"cannot read config ({exc.strerror or exc})") from None
+    text = _decode(raw)
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)
+    except yaml.YAMLError as exc:
+        raise DflError(f"not valid YAML {_yaml_problem(exc, text)}") from None
+    if data is None:  # an empty file, or only comments: more likely a mistake than a wish for every default
+        raise DflError("config is empty (or only comments); write {} to run with every default")
+    if not isinstance(data, dict):
+        raise DflError(f"the top level of a config must be a mapping of sections (train:, data:, ...), "
+                       f"not {_kind(data)}")
+    return data
+
+
+def _parse_value(item: str, text: str):
+    """An override's value, read as YAML under the same rules as a file."""
+    if not text.strip():
+        return ""
+    try:
+        return yaml.load(text, Loader=_StrictLoader)
+    except yaml.YAMLError as exc:
+        raise DflError(f"override '{item}': value is not valid YAML {_yaml_problem(exc, text)}") from None
+    except DflError as exc:
+        raise DflError(f"override '{item}': {exc}") from None
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
@@ -302,30 +433,31 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         parts = key.strip().split(".")
         node = data
         for part in parts[:-1]:
-            node = node.setdefault(part, {})
+            if node.get(part) is None:  # absent, or an empty ``train:`` section
+                node[part] = {}
+            node = node[part]
             if not isinstance(node, dict):
                 raise DflError(f"override '{item}': '{part}' is not a section")
-        node[parts[-1]] = _parse_scalar(text)
+        node[parts[-1]] = _parse_value(item, text)
     return data
 
 
 def from_dict(data: dict | None, overrides: list[str] | None = None) -> Config:
+    if data is not None and not isinstance(data, dict):
+        raise DflError(f"config must be a mapping of sections, not {_kind(data)}")
     return _build(Config, apply_overrides(dict(data or {}), overrides or []), "")
 
 
 def load_config(path: str | os.PathLike | None, overrides: list[str] | None = None) -> Config:
-    """Read a YAML config (or start from defaults when ``path`` is None)."""
-    data = {}
-    if path is not None:
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise DflError(f"{path}: cannot read config ({exc.strerror})") from None
-        try:
-            data = yaml.safe_load(text) or {}
-        except yaml.YAMLError as exc:
-            raise DflError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    """Read a YAML config (or start from defaults when ``path`` is None).
+
+    Raises:
+        DflError: on one line, prefixed with ``path``: a missing, unreadable, empty, binary or
+            non-UTF-8 file, invalid YAML (with yaml's line and column), a key given twice (both lines),
+            a top level that is not a mapping, or an unknown key or bad value (its dotted key).
+    """
     try:
+        data = {} if path is None else _read_yaml(Path(path))
         return from_dict(data, overrides)
     except DflError as exc:
         raise DflError(f"{path}: {exc}" if path else str(exc)) from None
