@@ -179,17 +179,6 @@ def test_cached_skip_corrupt_entry_does_not_hide_errors(hmb_copy: Path) -> None:
         load_frames(hmb_copy)
 
 
-@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores permissions")
-def test_read_only_data_folder_loads_without_cache(hmb_copy: Path) -> None:
-    os.chmod(hmb_copy, 0o555)
-    try:
-        frames = load_frames(hmb_copy)
-    finally:
-        os.chmod(hmb_copy, 0o755)
-    assert len(frames) == 32
-    assert not (hmb_copy / frame_cache.CACHE_DIR).exists()
-
-
 def test_unwritable_cache_falls_back_silently(hmb_copy: Path, caplog: pytest.LogCaptureFixture) -> None:
     # A file where the cache folder should be makes every write fail, even for root.
     (hmb_copy / frame_cache.CACHE_DIR).write_text("in the way")

@@ -65,8 +65,8 @@ def silo_worker(rank, world, design, local_steps, algorithm, norm, aug, out_dir)
 
 
 def simulate(design: str, local_steps: int, algorithm: str = "adam", norm: str = "batch",
-             aug: bool = False) -> np.ndarray:
-    """The one-process simulation (``dfl.simulate.mix_``) of the same silos."""
+             aug: bool = False, mix: bool = True) -> np.ndarray:
+    """The one-process simulation (``dfl.simulate.mix_``) of the same silos (``mix=False``: no exchange at all)."""
     torch.set_num_threads(1)  # as in every silo: a different kernel split rounds differently
     g, a = build_overlay(design)
     views = [mixing.OverlayView.for_rank(g, a, r) for r in range(4)]
@@ -77,9 +77,10 @@ def simulate(design: str, local_steps: int, algorithm: str = "adam", norm: str =
             for _ in range(local_steps):
                 trainer.step()
         before = torch.stack([msg.payload.clone() for _, msg in silos])
-        mix_(views, [msg for _, msg in silos])
-        after = torch.stack([msg.payload for _, msg in silos])
-        assert torch.allclose(after.double(), torch.from_numpy(a) @ before.double(), atol=1e-5)  # it is X <- A X
+        if mix:
+            mix_(views, [msg for _, msg in silos])
+            after = torch.stack([msg.payload for _, msg in silos])
+            assert torch.allclose(after.double(), torch.from_numpy(a) @ before.double(), atol=1e-5)  # it is X <- A X
         for trainer, _msg in silos:
             trainer.end_round()
     return torch.stack([msg.payload for _, msg in silos]).numpy()
@@ -91,14 +92,15 @@ def test_processes_equal_one_process_simulation(tmp_path, design, local_steps, a
     got = np.stack([torch.load(tmp_path / f"params_{r}.pt").numpy() for r in range(4)])
     want = simulate(design, local_steps, algorithm, norm, aug)
     assert np.abs(got - want).max() < 1e-5
-    # training did something, and mixing pulled the silos together: they differ from the
-    # initial model, and from each other by far less than each moved
+    # training did something, and mixing pulled the silos together: they moved from the initial
+    # model, and they are far closer to each other than the same silos trained without exchange
     init = make_trainer(0, algorithm, norm)[1].params.numpy()
     n = init.size
-    moved = np.abs(want[:, :n] - init).max()
-    assert moved > 1e-3
-    spread = np.abs(want[:, :n] - want[:, :n].mean(axis=0)).max()
-    assert spread < moved
+    assert np.abs(want[:, :n] - init).max() > 1e-3
+    alone = simulate(design, local_steps, algorithm, norm, aug, mix=False)[:, :n]
+    spread = np.linalg.norm(want[:, :n] - want[:, :n].mean(axis=0), axis=1).mean()
+    spread_alone = np.linalg.norm(alone - alone.mean(axis=0), axis=1).mean()
+    assert spread < 0.5 * spread_alone, (spread, spread_alone)
 
 
 def test_flat_message_params_are_views():

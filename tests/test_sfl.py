@@ -62,7 +62,9 @@ def fedavg_reference(root, rounds: int, run_dir) -> np.ndarray:
 def test_sfl_equals_one_process_fedavg_and_star_round_time(synth4, tmp_path):
     run_dir = tmp_path / "run"
     tc = 5.0
-    proc = torchrun(5, *sfl_args(synth4, run_dir, f"links.compute_ms={tc}"), module="dfl.sfl")
+    # a slow core (0.1 Gbit/s) makes the star's round far longer than the real compute and exchange, so
+    # the wall clock can only match it if the delays are really injected
+    proc = torchrun(5, *sfl_args(synth4, run_dir, f"links.compute_ms={tc}", "links.core_gbps=0.1"), module="dfl.sfl")
     assert proc.returncode == 0, errors(proc)
     from dfl.models import load_model
 
@@ -71,11 +73,15 @@ def test_sfl_equals_one_process_fedavg_and_star_round_time(synth4, tmp_path):
     assert meta["overlay"] == "star"
 
     # the emulated round time is the star's download + compute + upload
-    params = delay.DelayParams(model_bits=message_numel(count_parameters(model)) * 32, compute_ms=tc)
+    params = delay.DelayParams(model_bits=message_numel(count_parameters(model)) * 32, compute_ms=tc, core_gbps=0.1)
     want_ms = overlay.star_round_ms(overlay.star(topology.load(SQUARE), params))
+    assert want_ms > 150
     server = read_jsonl(run_dir / "server.jsonl")
     em = np.array([r["emulated_s"] for r in server])
     assert np.diff(em)[1:] * 1e3 == pytest.approx(np.full(ROUNDS - 2, want_ms), rel=0.01)
+    # the wall clock: at least the star's round (the holding), and not much more (compute is small here)
+    wall_ms = np.diff([r["wall_s"] for r in server])[1:] * 1e3
+    assert (wall_ms >= 0.99 * want_ms).all() and np.median(wall_ms) < 1.5 * want_ms, (wall_ms, want_ms)
     assert len(read_jsonl(run_dir / "metrics.jsonl")) == 2
 
     # parity: the same run with links off equals FedAvg in one process
