@@ -5,7 +5,9 @@ Decoding JPEGs costs far more than reading the same pixels back from one
 ``<data root>/.dfl-cache/<key>.npy``. The key hashes the input size, the
 channel count and every listed file's path, size and modification time, so
 editing, adding or removing an image gives a new key (stale entries are just
-never read again). Files are written to a temporary name and moved into place
+never read again); a file that cannot be stat-ed, such as a dangling link, is
+keyed as missing and left to the decode to report. An entry whose shape does
+not fit the listing is ignored like a damaged one. Files are written to a temporary name and moved into place
 with ``os.replace``, so a reader sees a complete file or none. When some
 frames were skipped as corrupt, the indices of the kept ones go to
 ``<key>.kept.npy``, written before the images file that marks the entry
@@ -36,13 +38,32 @@ def cache_key(paths: list[Path], size: tuple[int, int], channels: int) -> str:
     """Hash everything the decoded frames depend on into a file-name-safe key."""
     digest = hashlib.sha256(f"v{FORMAT_VERSION} size={size} channels={channels}\n".encode())
     for path in paths:
-        stat = path.stat()
-        digest.update(f"{os.path.abspath(path)}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
+        digest.update(f"{os.path.abspath(path)}\0{_file_state(path)}\n".encode())
     return digest.hexdigest()[:32]
 
 
-def load(cache_dir: Path, key: str) -> tuple[np.ndarray, np.ndarray | None] | None:
-    """Return ``(images, kept indices or None)`` for ``key``, or ``None`` on a miss."""
+def _file_state(path: Path) -> str:
+    """Size and modification time of ``path``, or why it has none.
+
+    Keying runs before the decode that names bad files, so a file that cannot
+    be stat-ed (a dangling symbolic link, one deleted since listing) must not
+    raise here: it is keyed as missing, and the decode reports or skips it.
+    """
+    try:
+        stat = path.stat()
+    except OSError as exc:
+        return f"unreadable:{exc.errno}"
+    return f"{stat.st_size}\0{stat.st_mtime_ns}"
+
+
+def load(
+    cache_dir: Path, key: str, *, num_listed: int, frame_shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """Return ``(images, kept indices or None)`` for ``key``, or ``None`` on a miss.
+
+    ``num_listed`` frames of ``frame_shape`` (C, H, W) are expected; an entry
+    that does not fit them counts as a miss.
+    """
     images_file = cache_dir / CACHE_DIR / f"{key}.npy"
     if not images_file.is_file():
         return None
@@ -55,7 +76,26 @@ def load(cache_dir: Path, key: str) -> tuple[np.ndarray, np.ndarray | None] | No
         # A damaged entry is only a lost speed-up: decode again and overwrite it.
         logger.debug("ignoring unreadable cache entry %s: %s", images_file, exc)
         return None
+    if not _fits(images, kept, num_listed, frame_shape):
+        # Same key, wrong contents: hand-edited or written by other code. Decode again.
+        logger.debug("ignoring cache entry %s of shape %s: it does not fit the listing", images_file, images.shape)
+        return None
     return images, kept
+
+
+def _fits(images: np.ndarray, kept: np.ndarray | None, num_listed: int, frame_shape: tuple[int, ...]) -> bool:
+    """Whether a cache entry can stand for ``num_listed`` frames of ``frame_shape``."""
+    if images.dtype != np.uint8 or images.shape[1:] != tuple(frame_shape):
+        return False
+    if kept is None:
+        return len(images) == num_listed
+    return (
+        kept.ndim == 1
+        and kept.dtype.kind in "iu"
+        and len(kept) == len(images)
+        and bool(np.all(np.diff(kept) > 0))
+        and (len(kept) == 0 or (kept[0] >= 0 and kept[-1] < num_listed))
+    )
 
 
 def _write_atomic(target: Path, array: np.ndarray) -> None:

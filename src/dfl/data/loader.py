@@ -40,7 +40,7 @@ def _decode_all(
     def work(index: int) -> None:
         try:
             images[index] = load_image(paths[index], size, channels)
-        except (CorruptImageError, OSError) as exc:
+        except CorruptImageError as exc:  # load_image turns unreadable files into this too
             failures.append((paths[index], str(exc)))
 
     with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
@@ -69,8 +69,9 @@ def load_frames(
         channels: 1 for grayscale, 3 for RGB.
         cache: keep decoded frames in ``.dfl-cache/`` beside the data (see
             :mod:`dfl.data.cache`).
-        skip_corrupt: skip unreadable or truncated images and non-finite
-            angles, logging how many, instead of refusing.
+        skip_corrupt: skip unreadable, empty or truncated images (dangling
+            links included) and non-finite angles, logging how many, instead
+            of refusing.
 
     Returns:
         The frames, ``uint8`` ``(N, channels, H, W)``, in reader order.
@@ -90,7 +91,9 @@ def load_frames(
     listing = READERS[fmt](source, skip_corrupt=skip_corrupt)
 
     key = frame_cache.cache_key(listing.source_files(), size, channels) if cache else ""
-    hit = frame_cache.load(listing.cache_dir, key) if cache else None
+    hit = None
+    if cache:
+        hit = frame_cache.load(listing.cache_dir, key, num_listed=len(listing.angles), frame_shape=(channels, *size))
     # An entry made with skipped frames must not quietly stand in for a strict load.
     if hit is not None and (hit[1] is None or skip_corrupt):
         images, kept = hit

@@ -13,6 +13,7 @@ resize). At 200x200 this is exactly DroNet's recipe.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -66,11 +67,18 @@ def decode(data: bytes, channels: int) -> np.ndarray:
     """Decode image bytes to ``uint8`` HxW (channels=1) or HxWx3 RGB (channels=3).
 
     Raises:
-        CorruptImageError: the bytes are truncated or not an image cv2 can read.
+        CorruptImageError: the bytes are empty, truncated or not an image cv2 can read.
     """
+    if not data:
+        # cv2.imdecode asserts on an empty buffer (a cv2.error naming no file), so say it here.
+        raise CorruptImageError("empty file (0 bytes)")
     check_complete(data)
     flag = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
+    except cv2.error:
+        # cv2's own message spans lines and names its C++ source, not the file; the caller names the file.
+        image = None
     if image is None:
         raise CorruptImageError("not a readable image")
     if channels == 3:
@@ -114,7 +122,21 @@ def load_image(path: Path, size: tuple[int, int], channels: int) -> np.ndarray:
     """Read, decode and preprocess one image file to ``uint8`` CxHxW.
 
     Raises:
-        CorruptImageError: the file is truncated or undecodable.
-        OSError: the file cannot be read at all.
+        CorruptImageError: the file is empty, truncated or undecodable, or cannot
+            be read at all (a dangling symbolic link, no permission).
     """
-    return crop_to_input(decode(path.read_bytes(), channels), size)
+    return crop_to_input(decode(read_image_bytes(path), channels), size)
+
+
+def read_image_bytes(path: Path) -> bytes:
+    """Return the bytes of an image file; an unreadable one is a :class:`CorruptImageError`.
+
+    Unreadable is corrupt, not fatal: a dangling link or an unreadable file is
+    one bad frame, which ``skip_corrupt`` may drop like a truncated JPEG.
+    """
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        if path.is_symlink() and not path.exists():
+            raise CorruptImageError(f"dangling symbolic link (its target {os.readlink(path)} does not exist)") from None
+        raise CorruptImageError(f"cannot read ({exc.strerror or exc})") from None
