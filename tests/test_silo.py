@@ -81,9 +81,7 @@ def test_gaia_ring_eleven_silos(gaia_run):
     em = np.array([[x["emulated_s"] for x in rows[r]] for r in range(11)])
     got_ms = (em[:, rounds - 1] - em[:, rounds - 12]) / 11 * 1e3
     assert got_ms == pytest.approx(np.full(11, want_ms), rel=0.01)
-    # wall time was really spent: at least the emulated delays
-    wall = np.array([[x["wall_s"] for x in rows[r]] for r in range(11)])
-    assert (wall[:, -1] >= em[:, -1] * 0.95).all()
+    # (that the wall clock really waits out the delays is tests/test_header.py's LinkLayer test)
 
 
 def test_world_size_must_match_topology(synth11, tmp_path):

@@ -63,15 +63,80 @@ def wait_for(work: dist.Work, deadline: float, *, me: str, peer: str, round: int
         raise PeerFailure(f"{me}: lost {peer} in round {round} ({reason})") from exc
 
 
-def problem_with(msg: FlatMessage, sender: int, round: int) -> str | None:
-    """Why a received message must not be used, or None if it is fine."""
+#: No emulated or monotonic time reaches this (about 32 years): a larger stamp is garbage whoever reads it.
+MAX_TIME_S = 1e9
+#: How far a neighbour's emulated clock may lead this silo's. In lockstep rounds the lead is bounded by a few
+#: rounds' compute and transit along the overlay (seconds, at worst hours of CPU per round); 1e6 s (11.6 days)
+#: is orders of magnitude beyond that and still stops a garbage stamp from poisoning the max-plus clock for good.
+VIRTUAL_AHEAD_S = 1e6
+#: How far a sender's monotonic stamp may lead the receiver's clock. On one host it never does (it is taken
+#: before the send and compared after the receive completes); the slack only absorbs clock-read jitter.
+WALL_AHEAD_S = 1.0
+
+
+def _show(value: float) -> str:
+    """A header value for a reason: integers (rounds, ranks, CRCs) in full, anything else short."""
+    return f"{value:.0f}" if value.is_integer() and abs(value) < 2**53 else f"{value:g}"
+
+
+def _integer_problem(field: str, value: float, expected: int) -> str | None:
+    """Why a header field that must equal ``expected`` does not, or None."""
+    if not value.is_integer():  # False for NaN and infinities too, so int() never sees them
+        return f"has {field} {value:g}, not an integer"
+    if value != expected:
+        return f"has {field} {_show(value)}, expected {expected}"
+    return None
+
+
+def _time_problem(field: str, value: float, now: float | None, ahead_s: float, clock: str,
+                  note: str = "") -> str | None:
+    """Why a header time stamp is unusable, or None.
+
+    Args:
+        field: The header field, for the reason.
+        value: Its value (seconds).
+        now: The receiver's reading of the same clock, or None to skip the comparison.
+        ahead_s: How far ``value`` may lead ``now``.
+        clock: The clock's name, for the reason.
+        note: A hint added to a reason about ``now``.
+    """
+    if not (math.isfinite(value) and 0.0 <= value <= MAX_TIME_S):
+        return f"has {field} {value:g}, not a time in [0, {MAX_TIME_S:g}] s"
+    if now is not None and value - now > ahead_s:
+        return f"has {field} {value:g}, {value - now:g} s ahead of {clock} (at most {ahead_s:g} s{note})"
+    return None
+
+
+def problem_with(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
+                 wall_now: float | None = None) -> str | None:
+    """Why a received message must not be used, or None if it is fine.
+
+    Every header field is checked before anything uses it, the O(1) ones first; the
+    payload is read only for a sound header. Nothing here raises: a malformed value
+    becomes the reason, which names the field.
+
+    Args:
+        msg: The received message.
+        sender: The rank it must come from.
+        round: The round it must be for.
+        virtual_now: The receiver's emulated clock, to refuse a stamp absurdly far ahead of it; None skips that.
+        wall_now: The receiver's ``time.monotonic()`` where the wall stamp is used (links emulated), to refuse
+            a stamp from the future; None skips that, as a clock on another host is not comparable.
+    """
     head = msg.read_header()
-    if int(head["round"]) != round or int(head["sender"]) != sender:
-        return f"is for round {head['round']:.0f} from rank {head['sender']:.0f}"
+    problem = (_integer_problem("round", head["round"], round)
+               or _integer_problem("sender", head["sender"], sender)
+               or _time_problem("virtual_s", head["virtual_s"], virtual_now, VIRTUAL_AHEAD_S,
+                                "this silo's emulated clock")
+               or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
+                                "; wall-clock link emulation needs all silos on one host"))
+    if problem is not None:
+        return problem
+    crc = msg.checksum()
+    if head["crc32"] != crc:  # a float compare: a NaN or fractional field is a mismatch, not an error
+        return f"fails its crc32 checksum (header {_show(head['crc32'])}, payload {crc})"
     if not torch.isfinite(msg.payload).all():
         return "holds non-finite values"
-    if not math.isfinite(head["virtual_s"]) or msg.checksum() != int(head["crc32"]):
-        return "fails its checksum"
     return None
 
 
@@ -83,7 +148,7 @@ class MixStats:
     link_s: float = 0.0  # of which: sleeping out emulated transit
     bytes_sent: int = 0
     bytes_received: int = 0
-    rejected: int = 0  # messages not mixed in (wrong round, bad checksum, non-finite)
+    rejected: int = 0  # messages not mixed in (a bad header field, bad checksum, non-finite)
 
 
 class Mixer:
@@ -96,7 +161,8 @@ class Mixer:
         view: This silo's overlay view (weights and neighbours).
         message: The flat buffer whose parameter part is the model.
         links: The link layer (delays and clocks).
-        timeout_s: Deadline for any one neighbour's message.
+        timeout_s: Deadline for any one neighbour's message, and the longest the link layer holds
+            the messages of a round.
         max_bad_messages: Consecutive unusable messages from one peer before giving up.
     """
 
@@ -150,8 +216,11 @@ class Mixer:
 
         accepted: dict[int, float] = {}
         stamps: dict[int, tuple[float, float]] = {}
+        # Every message has arrived by now, so a same-host wall stamp is behind this reading. Without link
+        # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
+        wall_now = time.monotonic() if self.links.emulate else None
         for j, weight in view.in_weights.items():
-            problem = problem_with(box[j], j, round)
+            problem = problem_with(box[j], j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
             if problem is None:
                 self._bad_streak[j] = 0
                 accepted[j] = weight
@@ -166,7 +235,7 @@ class Mixer:
                 raise PeerFailure(f"{view.name(view.rank)}: {self._bad_streak[j]} bad messages in a row "
                                   f"from {view.name(j)} (last in round {round}: {problem})")
 
-        stats.link_s = self.links.deliver(stamps)
+        stats.link_s = self.links.deliver(stamps, max_hold_s=self.timeout_s)
         stats.wait_s = time.monotonic() - t0
 
         # A rejected neighbour's weight stays with this silo, so rows still sum to 1.

@@ -4,10 +4,11 @@ A message from j to i is delivered no earlier than its wall send time plus
 ``transit(j, i) = l(j,i) + transfer(j,i)`` (the ``d_o`` model without the
 compute term, access-link sharing included). The receiver does the holding:
 gloo hands the bytes over at loopback speed, then the receiver sleeps until the
-latest due time among its in-neighbours. The sender never waits out the
-latency of its own sends. Monotonic time is one clock for every process on a
-host (Linux ``CLOCK_MONOTONIC``), so a sender's stamp is comparable with the
-receiver's clock; across hosts only the emulated clock is meaningful.
+latest due time among its in-neighbours, never longer than ``comm.timeout_s``
+whatever a stamp says. The sender never waits out the latency of its own
+sends. Monotonic time is one clock for every process on a host (Linux
+``CLOCK_MONOTONIC``), so a sender's stamp is comparable with the receiver's
+clock; across hosts only the emulated clock is meaningful.
 
 Clocks, both in seconds since training started:
 
@@ -21,10 +22,13 @@ Clocks, both in seconds since training started:
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
 from dfl.mixing import OverlayView
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -36,11 +40,15 @@ class LinkLayer:
         emulate: Hold messages for their transit time (``links.mode: emulate``)
             or deliver at once (``none``; the emulated clock then counts compute only).
         compute_ms: Configured ``Tc`` per local step, or None to measure it.
+        max_hold_s: The longest :meth:`deliver` holds a round's messages, whatever their
+            stamps say, unless the call gives its own bound (``comm.timeout_s``; the
+            default is that key's default).
     """
 
     view: OverlayView
     emulate: bool = True
     compute_ms: float | None = None
+    max_hold_s: float = 30.0
     virtual_s: float = 0.0
     wall_origin: float = field(default_factory=time.monotonic)
     paused_s: float = 0.0
@@ -77,22 +85,40 @@ class LinkLayer:
         """``(virtual, monotonic)`` send times to put in the outgoing header."""
         return self.virtual_s, time.monotonic()
 
-    def deliver(self, stamps: dict[int, tuple[float, float]]) -> float:
+    def hold_s(self, due: float, limit_s: float) -> float:
+        """Seconds to sleep until monotonic time ``due``: never negative, never beyond ``limit_s``.
+
+        A hold past ``comm.timeout_s`` would make this silo's next message late enough for
+        its out-neighbours to call it silent, and a stamp that asks for one is odd (a clock
+        on another host, a header that slipped through), so it is cut short and logged.
+        """
+        wanted = due - time.monotonic()
+        if not wanted > 0:  # also catches NaN
+            return 0.0
+        if wanted > limit_s:
+            log.warning("%s: messages due in %.3g s; holding them only %.3g s (comm.timeout_s)",
+                        self.view.name(self.view.rank), wanted, limit_s)
+            return limit_s
+        return wanted
+
+    def deliver(self, stamps: dict[int, tuple[float, float]], *, max_hold_s: float | None = None) -> float:
         """Hold until every in-neighbour's message is due; advance the emulated clock.
 
         Args:
             stamps: ``{sender: (virtual_send_s, monotonic_send_s)}`` of the
                 messages mixed this round.
+            max_hold_s: This call's bound on the hold instead of the attribute's (the
+                Mixer passes its ``timeout_s``).
 
         Returns:
             Seconds slept to emulate the links.
         """
         if not stamps:
             return 0.0
-        due = max(sent + self.transit_s(j) for j, (_, sent) in stamps.items())
         slept = 0.0
         if self.emulate:
-            slept = max(0.0, due - time.monotonic())
+            limit_s = self.max_hold_s if max_hold_s is None else max_hold_s
+            slept = self.hold_s(max(sent + self.transit_s(j) for j, (_, sent) in stamps.items()), limit_s)
             if slept > 0:
                 time.sleep(slept)
         arrival = max(v + self.transit_s(j) for j, (v, _) in stamps.items())

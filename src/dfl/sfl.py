@@ -89,7 +89,8 @@ class Federation:
         self.star = overlay.star(topo, params)
         self.round_ms = overlay.star_round_ms(self.star)
         self.view = star_view(self.star, rank, self.num_silos)
-        self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms)
+        self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms,
+                               max_hold_s=cfg.comm.timeout_s)
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
         if rank == SERVER:
             self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -134,6 +135,10 @@ class Federation:
 
     # ------------------------------------------------------------------ server
 
+    def _clocks(self) -> dict:
+        """This process's clocks, for the header checks that compare a stamp with them."""
+        return {"virtual_now": self.links.virtual_s, "wall_now": time.monotonic() if self.links.emulate else None}
+
     def serve_round(self, r: int) -> dict:
         msg, links = self.message, self.links
         t0 = time.monotonic()
@@ -149,7 +154,7 @@ class Federation:
             self._wait(work, deadline, k, r, "no update from")
         accepted, stamps = {}, {}
         for k, box in self.inbox.items():
-            problem = problem_with(box, k, r)
+            problem = problem_with(box, k, r, **self._clocks())
             if problem is not None:
                 log.warning("server: update from %s in round %d %s; left out", self.name(k), r, problem)
                 continue
@@ -172,7 +177,7 @@ class Federation:
         msg, links, cfg = self.message, self.links, self.cfg
         t0 = time.monotonic()
         self._wait(pending, t0 + cfg.comm.timeout_s + self.round_ms / 1e3 * 4, SERVER, r, "no model from")
-        problem = problem_with(msg, SERVER, r)
+        problem = problem_with(msg, SERVER, r, **self._clocks())
         if problem is not None:
             raise PeerFailure(f"{self.name(self.rank)}: the global model of round {r} {problem}")
         head = msg.read_header()
