@@ -3,7 +3,9 @@
 A topology file is GML (the format networkx reads and writes) with
 
 * one ``node`` per silo: an integer ``id`` (0..N-1, the silo's rank), a unique
-  ``label`` (its name) and optionally ``lat`` / ``lon`` in degrees for drawing;
+  ``label`` (its name) and optionally ``lat`` / ``lon`` in degrees for drawing
+  (``Latitude`` / ``Longitude`` are read too; every node has both or no node
+  has any; a number, or a string with a hemisphere such as ``"38.9 N"``);
 * one ``edge`` per physical link: ``source``, ``target`` and a non-negative
   ``distance`` (km for gaia, nws and geant; a latency-like weight for the
   exodus and ebone ISP graphs);
@@ -12,6 +14,10 @@ A topology file is GML (the format networkx reads and writes) with
 :func:`load` validates the file and completes it by all-pairs shortest paths:
 pairs without a direct link talk over the shortest path by distance, and the
 :class:`Topology` keeps both its total distance and its hop count.
+
+Every malformed file is refused with one line naming the file, the line and
+the node, edge or key at fault (:mod:`dfl.gml` reads the GML). The built-in
+files ship inside the package (:mod:`dfl.assets`).
 
 Convert a raw graph (what ``topologies/`` was built from)::
 
@@ -23,6 +29,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,10 +37,15 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from dfl import assets, gml
 from dfl.errors import DflError, run_cli
 
-TOPOLOGY_DIR = Path(__file__).resolve().parents[2] / "topologies"
 NAMES = ("gaia", "nws", "geant", "exodus", "ebone")
+#: Keys read from a topology file, each allowed once per block.
+_ONCE = {"graph": ("name", "distance_unit"), "node": ("label", "lat", "lon", "Latitude", "Longitude"),
+         "edge": ("distance",)}
+#: The coordinate keys, in order of preference: (latitude, longitude) spellings.
+_COORD_KEYS = (("lat", "lon"), ("Latitude", "Longitude"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +90,7 @@ def resolve_path(name_or_path: str | os.PathLike) -> Path:
     """Map a built-in name (``gaia``) or a path to the topology file."""
     text = str(name_or_path)
     if text in NAMES:
-        return TOPOLOGY_DIR / f"{text}.gml"
+        return assets.path("topologies", f"{text}.gml")
     path = Path(text)
     if path.suffix == "" and not path.exists():
         raise DflError(f"unknown topology '{text}'; choose from {', '.join(NAMES)} or give a .gml path")
@@ -91,53 +103,67 @@ def load(name_or_path: str | os.PathLike) -> Topology:
     """Read and validate a topology; see the module docstring for the format.
 
     Raises:
-        DflError: naming the file and the node or edge at fault, for an unknown
-            name, a missing or negative distance, a duplicate node label, a
-            self-loop, or a disconnected graph.
+        DflError: naming the file, the line and the node or edge at fault, for an unknown
+            name, malformed GML, node ids that are not 0..N-1, a duplicate node label,
+            bad coordinates, a missing or negative distance, a self-loop, or a
+            disconnected graph.
     """
     path = resolve_path(name_or_path)
-    try:
-        raw = nx.read_gml(path, label="id")
-    except (nx.NetworkXError, OSError, ValueError) as exc:
-        raise DflError(f"{path}: not a readable GML graph ({str(exc).splitlines()[0]})") from None
+    read = gml.read(path, once=_ONCE)
+    raw = read.graph
     if raw.is_directed():
         raise DflError(f"{path}: the connectivity graph must be undirected")
-    if raw.number_of_nodes() < 2:
-        raise DflError(f"{path}: needs at least 2 nodes, has {raw.number_of_nodes()}")
-
-    ids = sorted(raw.nodes)
-    if ids != list(range(len(ids))):
-        raise DflError(f"{path}: node ids must be 0..{len(ids) - 1}, got {ids[:5]}...")
-    labels = tuple(str(raw.nodes[i].get("label", i)) for i in ids)
-    seen: dict[str, int] = {}
-    for i, label in enumerate(labels):
-        if label in seen:
-            raise DflError(f"{path}: duplicate node label '{label}' (nodes {seen[label]} and {i})")
-        seen[label] = i
-
+    n = len(read.nodes)
+    if n < 2:
+        raise DflError(f"{path}: needs at least 2 nodes, has {n}")
+    for block in read.nodes:
+        if not 0 <= block.value("id") < n:
+            raise gml.fail(path, block.line_of("id"), f"{block.who()}: id {block.value('id')} is not a silo rank; "
+                                                      f"node ids must be 0..{n - 1}")
+    labels = _labels(path, read)
     links = nx.Graph()
-    links.add_nodes_from(ids)
-    for u, v, data in raw.edges(data=True):
-        edge = f"edge {labels[u]} - {labels[v]}"
-        if u == v:
-            raise DflError(f"{path}: {edge} is a self-loop")
-        d = data.get("distance")
-        if d is None:
-            raise DflError(f"{path}: {edge} has no distance")
-        if not isinstance(d, (int, float)) or not math.isfinite(d) or d < 0:
-            raise DflError(f"{path}: {edge} has distance {d!r}; it must be a finite number >= 0")
+    links.add_nodes_from(range(n))
+    for block in read.edges:
+        u, v, d = _edge(path, block, labels)
         if links.has_edge(u, v):
-            raise DflError(f"{path}: {edge} appears twice")
-        links.add_edge(u, v, distance=float(d))
+            raise gml.fail(path, block.line, f"edge {labels[u]} - {labels[v]} appears twice")
+        links.add_edge(u, v, distance=d)
     if not nx.is_connected(links):
         parts = sorted(nx.connected_components(links), key=len)
         lonely = labels[min(parts[0])]
         raise DflError(f"{path}: graph is disconnected ({len(parts)} parts; node '{lonely}' cannot reach the rest)")
 
-    distance, hops = _all_pairs(links, len(ids))
-    positions = _positions(raw, ids)
+    distance, hops = _all_pairs(links, n)
+    positions = _positions(path, read)
     name = str(raw.graph.get("name", path.stem))
     return Topology(name, labels, links, distance, hops, positions, str(path))
+
+
+def _edge(path: Path, block: gml.Block, labels) -> tuple[int, int, float]:
+    """An edge block's (source, target, distance), refusing a self-loop and a missing or bad distance."""
+    u, v = block.value("source"), block.value("target")
+    edge = f"edge {labels[u]} - {labels[v]}"
+    if u == v:
+        raise gml.fail(path, block.line, f"{edge} is a self-loop")
+    d = block.value("distance")
+    if d is None:
+        raise gml.fail(path, block.line, f"{edge} has no distance")
+    if not isinstance(d, (int, float)) or not math.isfinite(d) or d < 0:
+        raise gml.fail(path, block.line_of("distance"), f"{edge} has distance {d!r}; it must be a finite number >= 0")
+    return u, v, float(d)
+
+
+def _labels(path: Path, read: gml.Gml) -> tuple[str, ...]:
+    """The node labels (the id where a node has none) in id order, refusing duplicates."""
+    labels = {b.value("id"): str(read.graph.nodes[b.value("id")].get("label", b.value("id"))) for b in read.nodes}
+    seen: dict[str, gml.Block] = {}
+    for block in read.nodes:
+        label = labels[block.value("id")]
+        if label in seen:
+            raise gml.fail(path, block.line_of("label"), f"duplicate node label '{label}' (nodes "
+                                                         f"{seen[label].value('id')} and {block.value('id')})")
+        seen[label] = block
+    return tuple(labels[i] for i in sorted(labels))
 
 
 def _all_pairs(links: nx.Graph, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -159,16 +185,79 @@ def _all_pairs(links: nx.Graph, n: int) -> tuple[np.ndarray, np.ndarray]:
     return dist, hops.astype(np.int64)
 
 
-def _positions(raw: nx.Graph, ids: list[int]) -> tuple[tuple[float, float], ...] | None:
-    coords = []
-    for i in ids:
-        data = raw.nodes[i]
-        lat = data.get("lat", data.get("Latitude"))
-        lon = data.get("lon", data.get("Longitude"))
-        if lat is None or lon is None:
-            return None
-        coords.append((float(lat), float(lon)))
-    return tuple(coords)
+# Coordinates with a hemisphere ("38.9 N", "77.0 W") are accepted on purpose: sources write them that way and
+# they are unambiguous (S and W negate). A sign together with a hemisphere ("-38.9 S"), the other axis's letter
+# (a latitude "38.9 E") and degrees-minutes-seconds are refused, naming the node and the value.
+_DEGREES = re.compile(r"\s*(?P<number>[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+))\s*(?P<hemisphere>[NSEWnsew]?)\s*")
+_AXES = {"latitude": (90.0, "NS"), "longitude": (180.0, "EW")}
+
+
+def coordinate(value: object, axis: str) -> float:
+    """``value`` (a number, or a string like ``"-77.45"`` or ``"77.45 W"``) as degrees of ``axis``
+    (``latitude`` or ``longitude``), checked to lie in [-90, 90] or [-180, 180].
+
+    Raises:
+        ValueError: saying what is wrong with the value (the caller names the file and node).
+    """
+    limit, letters = _AXES[axis]
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        degrees = float(value)
+    else:
+        match = _DEGREES.fullmatch(value) if isinstance(value, str) else None
+        if match is None:
+            raise ValueError(f"{value!r} is not a number of degrees (write e.g. -77.45 or \"77.45 W\")")
+        degrees = float(match["number"])
+        hemisphere = match["hemisphere"].upper()
+        if hemisphere and hemisphere not in letters:
+            raise ValueError(f"{value!r} names hemisphere {hemisphere}; a {axis} takes {letters[0]} or {letters[1]}")
+        if hemisphere and match["number"][0] in "+-":
+            raise ValueError(f"{value!r} has both a sign and a hemisphere")
+        if hemisphere in ("S", "W"):
+            degrees = -degrees
+    if not math.isfinite(degrees):
+        raise ValueError(f"{value!r} is not a finite number")
+    if not -limit <= degrees <= limit:
+        raise ValueError(f"{value!r} is outside [-{limit:g}, {limit:g}]")
+    return degrees
+
+
+def _node_position(path: Path, block: gml.Block) -> tuple[float, float] | None:
+    """A node's checked (lat, lon), from ``lat``/``lon`` or ``Latitude``/``Longitude``; None when it has neither."""
+    found = [(lat, lon) for lat, lon in _COORD_KEYS if block.first(lat) or block.first(lon)]
+    if not found:
+        return None
+    if len(found) > 1:
+        (a, b), (c, d) = found
+        raise gml.fail(path, block.line_of(c), f"{block.who()}: both {a}/{b} and {c}/{d} given; keep one pair")
+    lat_key, lon_key = found[0]
+    for key, other in ((lat_key, lon_key), (lon_key, lat_key)):
+        if block.first(key) is None:
+            raise gml.fail(path, block.line_of(other), f"{block.who()} has {other} but no {key}")
+    pair = []
+    for key, axis in ((lat_key, "latitude"), (lon_key, "longitude")):
+        line, value = block.first(key)
+        try:
+            pair.append(coordinate(value, axis))
+        except ValueError as exc:
+            raise gml.fail(path, line, f"{block.who()}: {key} {exc}") from None
+    return pair[0], pair[1]
+
+
+def _all_or_none(path: Path, blocks: list[gml.Block], coords: list[tuple[float, float] | None]) -> bool:
+    """Whether every node has coordinates (False: none has); a mix is refused, since drawing would drop them all."""
+    have = [c is not None for c in coords]
+    if all(have) or not any(have):
+        return all(have)
+    with_, without = blocks[have.index(True)], blocks[have.index(False)]
+    raise gml.fail(path, without.line, f"{without.who()} has no lat/lon, but {with_.who()} (line {with_.line}) has; "
+                                       "give every node coordinates or none")
+
+
+def _positions(path: Path, read: gml.Gml) -> tuple[tuple[float, float], ...] | None:
+    """(lat, lon) per silo in rank order, or None when the file has no coordinates."""
+    blocks = sorted(read.nodes, key=lambda b: b.value("id"))
+    coords = [_node_position(path, b) for b in blocks]
+    return tuple(coords) if _all_or_none(path, blocks, coords) else None
 
 
 def write_gml(graph: nx.Graph, path: str | os.PathLike) -> None:
@@ -190,32 +279,46 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, *, name: str, distan
     """Reduce a raw GML graph to the committed format and check it loads.
 
     Keeps node labels (HTML entities decoded by networkx), edge distances and,
-    where the raw file or ``positions`` has them, node coordinates.
+    where the raw file (``lat``/``lon`` or ``Latitude``/``Longitude``) or
+    ``positions`` has them, node coordinates, written as signed degrees. A node
+    with half a pair or a bad value, or coordinates on some nodes only, is
+    refused rather than dropped. Parallel links (a multigraph) keep the shortest
+    distance, the one every shortest path uses anyway.
     """
-    raw = nx.read_gml(src, label="id")
+    src = Path(src)
+    read = gml.read(src, once=_ONCE)
+    raw = read.graph
     # write_gml numbers nodes in insertion order and writes each node's key as its
     # label, so nodes are keyed by label and inserted in rank order.
     out = nx.Graph(name=name, distance_unit=distance_unit)
-    order = sorted(raw.nodes)
-    key = {i: str(raw.nodes[i].get("label", i)) for i in order}
-    for i in order:
-        data = raw.nodes[i]
-        label = key[i]
-        attrs: dict[str, object] = {}
-        lat = data.get("Latitude")
-        lon = data.get("Longitude")
-        if positions and label in positions:
-            lat, lon = positions[label]
-        if lat is not None and lon is not None:
-            attrs.update(lat=float(lat), lon=float(lon))
-        out.add_node(label, **attrs)
-    for u, v, data in raw.edges(data=True):
-        if "distance" in data:
-            out.add_edge(key[u], key[v], distance=float(data["distance"]))
-        else:
-            out.add_edge(key[u], key[v])
+    blocks = sorted(read.nodes, key=lambda b: b.value("id"))
+    key = {b.value("id"): str(raw.nodes[b.value("id")].get("label", b.value("id"))) for b in blocks}
+    coords = []
+    for block in blocks:
+        label = key[block.value("id")]
+        if label in out:
+            raise gml.fail(src, block.line_of("label"), f"duplicate node label '{label}'")
+        coords.append(_given_position(src, block, positions.get(label)) if positions and label in positions
+                      else _node_position(src, block))
+        out.add_node(label)
+    if _all_or_none(src, blocks, coords):
+        for label, (lat, lon) in zip(key.values(), coords):
+            out.nodes[label].update(lat=lat, lon=lon)
+    for block in read.edges:
+        u, v, d = _edge(src, block, key)
+        if out.has_edge(key[u], key[v]):
+            d = min(d, out.edges[key[u], key[v]]["distance"])
+        out.add_edge(key[u], key[v], distance=d)
     write_gml(out, dst)
     return load(dst)
+
+
+def _given_position(src: Path, block: gml.Block, given: tuple[float, float]) -> tuple[float, float]:
+    """A ``positions`` entry for a node, checked like the file's own."""
+    try:
+        return coordinate(given[0], "latitude"), coordinate(given[1], "longitude")
+    except ValueError as exc:
+        raise DflError(f"{src}: positions for {block.who()}: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -232,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
                     "that it loads.",
         epilog="example:\n  python -m dfl.topology convert topologies/geant.gml /tmp/geant.gml --name geant",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    conv.add_argument("src", help="raw GML graph to read (node labels, edge distances, Latitude/Longitude if present)")
+    conv.add_argument("src", help="raw GML graph to read (node labels, edge distances, lat/lon or "
+                                  "Latitude/Longitude if present)")
     conv.add_argument("dst", help="where to write the converted topology (.gml)")
     conv.add_argument("--name", required=True, help="graph name written into the file")
     conv.add_argument("--distance-unit", default="km",
