@@ -34,7 +34,7 @@ from pathlib import Path
 
 import yaml
 
-from dfl import config, metrics, topology
+from dfl import assets, config, metrics, topology
 from dfl.errors import DflError, run_cli
 from dfl.runlog import setup_logging
 
@@ -88,8 +88,9 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
     else:
         n = topology.load(cfg.topology.name).num_silos + (1 if method == "sfl" else 0)
         module = "dfl.sfl" if method == "sfl" else "dfl.silo"
+        # a cell is recomputed whole when it is not done, so whatever an earlier attempt left goes
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n),
-               "-m", module, "--config", str(cfg_path)]
+               "-m", module, "--config", str(cfg_path), "--overwrite"]
     with open(run_dir / "log.txt", "w") as logf:
         code = subprocess.call(cmd, stdout=logf, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
     if code != 0:
@@ -325,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging()
     if args.config is None:
-        args.config = REPO / "launch" / ("demo.yaml" if args.format == "synth" else "real.yaml")
+        args.config = assets.path("launch", "demo.yaml" if args.format == "synth" else "real.yaml")
     for m in args.models.split(","):
         if m not in ("dronet", "fadnet"):
             raise DflError(f"--models: unknown model '{m}'")

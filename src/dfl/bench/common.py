@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from dfl import topology
+from dfl import assets, topology
 from dfl.errors import DflError
 from dfl.runlog import read_jsonl
 
-REPO = Path(__file__).resolve().parents[3]
-BASE_CONFIG = REPO / "launch" / "demo.yaml"
+#: The base run config (launch/demo.yaml, packaged with dfl so an installed wheel has it too).
+BASE_CONFIG = assets.path("launch", "demo.yaml")
 
 
 def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl") -> float:
@@ -24,7 +24,7 @@ def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl"
     n = topology.load(topo_name).num_silos + (1 if method == "sfl" else 0)
     module = "dfl.sfl" if method == "sfl" else "dfl.silo"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m", module,
-           "--config", str(BASE_CONFIG)]
+           "--config", str(BASE_CONFIG), "--overwrite"]  # a benchmark rerun replaces its own earlier run
     for k, v in {"topology.name": topo_name, "output.dir": str(run_dir), "output.log_every": 0, **sets}.items():
         cmd += ["--set", f"{k}={v}"]
     t0 = time.monotonic()
