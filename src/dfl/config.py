@@ -86,7 +86,11 @@ class DataConfig:
     root: str = "data/synth"
     train: str = "training"  # relative to root
     test: str = "testing"
-    partition: str = "by_sequence"  # by_sequence | iid | dirichlet
+    # by_sequence | iid | dirichlet: one folder split among silos (emulation on one machine);
+    # local: each silo's data is its own folder (data.silos, or a {rank}/{name} placeholder in data.root),
+    # holding data.train (and data.test, its own test set); a silo never opens another silo's files
+    partition: str = "by_sequence"
+    silos: list[str] | None = None  # partition local: each silo's folder, in rank order
     alpha: float = 0.5  # Dirichlet concentration
     input_size: int = 200
     channels: int = 1
@@ -97,7 +101,18 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         _choice("data.format", self.format, ("synth", "dronet", "npz", "sim"))
-        _choice("data.partition", self.partition, ("by_sequence", "iid", "dirichlet"))
+        _choice("data.partition", self.partition, ("by_sequence", "iid", "dirichlet", "local"))
+        if self.partition == "local":
+            if self.format == "synth":
+                raise DflError("data.partition local needs recorded data (dronet, npz, sim); generate a synthetic "
+                               "set with python -m dfl.data.synth and give each silo its folder")
+            if self.silos is None and "{rank}" not in self.root and "{name}" not in self.root:
+                raise DflError("data.partition local needs data.silos (one folder per silo) or a {rank} or {name} "
+                               f"placeholder in data.root, got data.root {self.root!r}")
+            if self.silos is not None and not self.silos:
+                raise DflError("data.silos must list one folder per silo")
+        elif self.silos is not None:
+            raise DflError(f"data.silos is only for data.partition local (got partition {self.partition!r})")
         _choice("data.channels", self.channels, (1, 3))
         _positive("data.alpha", self.alpha)
         if self.input_size < 16:
@@ -126,6 +141,23 @@ class AugmentConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class DpConfig:
+    """Differentially private local steps (DP-SGD, through opacus; see ``dfl.privacy``)."""
+
+    enabled: bool = False
+    noise_multiplier: float = 1.0  # sigma: the Gaussian noise's std over the clipping bound
+    max_grad_norm: float = 1.0  # C: every sample's gradient is clipped to this L2 norm
+    delta: float = 1e-5  # the spent epsilon is reported at this delta
+
+    def __post_init__(self) -> None:
+        if self.noise_multiplier < 0:
+            raise DflError(f"train.dp.noise_multiplier must be >= 0, got {self.noise_multiplier}")
+        _positive("train.dp.max_grad_norm", self.max_grad_norm)
+        if not 0.0 < self.delta < 1.0:
+            raise DflError(f"train.dp.delta must be in (0, 1), got {self.delta}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class TrainConfig:
     rounds: int = 100
     local_steps: int = 1
@@ -138,6 +170,7 @@ class TrainConfig:
     decay: str = "constant"  # constant | cosine
     final_lr: float = 0.0  # fraction of lr left at the end of a cosine decay
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    dp: DpConfig = field(default_factory=DpConfig)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -163,9 +196,14 @@ class EvalConfig:
     # auto (synthetic sets know each frame's world; other sets have none), or
     # a mapping from test sequence name to the training sequence of its domain.
     domains: str | dict[str, str] = "auto"
+    # local data: a test set every silo may not hold, scored for the federated model by one evaluator silo
+    shared_test: str | None = None
+    evaluator: int = 0
 
     def __post_init__(self) -> None:
         _positive("eval.every", self.every)
+        if self.evaluator < 0:
+            raise DflError(f"eval.evaluator must be a silo number >= 0, got {self.evaluator}")
         if isinstance(self.domains, str) and self.domains not in ("auto", "none"):
             raise DflError(f"eval.domains must be auto, none or a mapping, got {self.domains!r}")
         if self.silos is not None and not self.silos:
@@ -226,6 +264,11 @@ class Config:
     comm: CommConfig = field(default_factory=CommConfig)
     sfl: SflConfig = field(default_factory=SflConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+
+    def __post_init__(self) -> None:
+        if self.train.dp.enabled and self.model.norm != "group":
+            raise DflError(f"train.dp needs model.norm group (per-sample gradients cannot go through BatchNorm's "
+                           f"batch statistics), got {self.model.norm!r}")
 
 
 # PyYAML reads YAML 1.1, whose floats need a dot and a signed exponent: there ``1e-4`` (and ``1.0e4``) is
