@@ -15,7 +15,7 @@ from dfl import config
 from dfl.data import load_frames
 from dfl.data.preprocess import crop_to_input
 from dfl.errors import DflError
-from dfl.silo import capped_test, silo_frames
+from dfl.silodata import capped_test, silo_frames
 
 from conftest import REPO, SQUARE, errors, torchrun
 

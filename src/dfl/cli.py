@@ -201,7 +201,7 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
         cfg = config.load_config(args.config, args.overrides)
         cfg_path = args.config
     from dfl import rundir
-    from dfl.silo import preflight
+    from dfl.silodata import preflight
 
     num_silos = topology.load(cfg.topology.name).num_silos
     preflight(cfg, num_silos)

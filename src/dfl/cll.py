@@ -32,7 +32,7 @@ from dfl.errors import DflError, run_cli
 from dfl.evaluate import score
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
-from dfl.silo import capped_test, prepare_data, read_split
+from dfl.silodata import capped_test, load_split_for_silos, pooled_train, prepare_data
 
 log = logging.getLogger("dfl.cll")
 
@@ -52,7 +52,9 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
     # Everything that can refuse the run (data, model, trainer) comes before output.dir is made, so a
     # refused run leaves no empty or half-written run folder behind.
     prepare_data(cfg, num_silos)
-    train, test = read_split(cfg, cfg.data.train), capped_test(cfg)
+    train, test = pooled_train(cfg, num_silos), capped_test(cfg)
+    if test is None:  # local data without a shared test set: every silo's own test set, pooled
+        test = load_split_for_silos(cfg, num_silos)[1]
     input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
     torch.manual_seed(cfg.train.seed)
     model = build(cfg.model.name, input_shape, cfg.model.norm)

@@ -103,7 +103,7 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
 
 
 def baselines(cfg: config.Config) -> dict[str, float]:
-    from dfl.silo import prepare_data, read_split
+    from dfl.silodata import prepare_data, read_split
 
     prepare_data(cfg, topology.load(cfg.topology.name).num_silos)
     train, test = read_split(cfg, cfg.data.train), read_split(cfg, cfg.data.test)

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from dfl import config, mixing, overlay, rundir, topology
+from dfl import audit, config, metrics, mixing, overlay, rundir, topology
 from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
@@ -41,8 +41,8 @@ from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
-from dfl.silo import (capped_test, init_process_group, prepare_data, resolve_config, set_exit_record, silo_frames,
-                      write_summary)
+from dfl.silo import init_process_group, resolve_config, set_exit_record, write_summary
+from dfl.silodata import capped_test, prepare_data, silo_frames
 
 log = logging.getLogger("dfl.sfl")
 SERVER = 0
@@ -77,6 +77,9 @@ class Federation:
             raise DflError(f"SFL on '{topo.name}' needs {topo.num_silos + 1} processes (a server and "
                            f"{topo.num_silos} clients) but torchrun started {world}; use --nproc-per-node "
                            f"{topo.num_silos + 1}")
+        if cfg.data.partition == "local":
+            raise DflError("dfl sfl does not take data.partition local yet (its server would need a share of the "
+                           "silos' data); use dfl run, or one data folder with by_sequence")
         self.topo, self.num_silos = topo, topo.num_silos
         self.run_dir = Path(cfg.output.dir)
         self.input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
@@ -257,7 +260,8 @@ class Federation:
         if self.rank == SERVER:
             save_model(self.run_dir / "model.pt", self.averaged, name=cfg.model.name, input_shape=self.input_shape,
                        extra={"round": cfg.train.rounds - 1, "topology": self.topo.name, "overlay": "star"})
-            write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.round_ms,
+            constant = metrics.rmse(self.test.angles, np.full(len(self.test), self.train_mean))
+            write_summary(self.run_dir, self.last_eval, constant, cycle_ms=self.round_ms,
                           num_silos=self.num_silos, cfg=cfg, num_parameters=count_parameters(self.model))
 
 
@@ -277,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         raise DflError("dfl.sfl runs under torchrun: torchrun --standalone --nproc-per-node N+1 -m dfl.sfl --config F")
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     setup_logging(rank)
+    audit.install_from_env("server" if rank == 0 else f"silo_{rank - 1:02d}")
     torch.set_num_threads(1)
     cfg = resolve_config(args)
     set_exit_record(Path(cfg.output.dir), "server" if rank == 0 else f"silo_{rank - 1:02d}")

@@ -39,9 +39,8 @@ import psutil
 import torch
 import torch.distributed as dist
 
-from dfl import checkpoint, config, mixing, overlay, rundir, topology
+from dfl import audit, checkpoint, config, mixing, overlay, rundir, topology
 from dfl.comm import Mixer, PeerFailure, gloo_reason
-from dfl.data import Frames, load_frames, partition
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
@@ -52,6 +51,7 @@ from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.runlog import JsonlSink, exit_record_path, setup_logging, write_exit_record
+from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames
 
 log = logging.getLogger("dfl.silo")
 
@@ -92,77 +92,6 @@ def resolve_config(args: argparse.Namespace) -> config.Config:
     if args.config is None:
         raise DflError("give --config FILE (or --resume RUN_DIR)")
     return config.load_config(args.config, args.overrides)
-
-
-def synth_root(cfg: config.Config) -> Path:
-    return Path(cfg.data.root)
-
-
-def prepare_data(cfg: config.Config, num_silos: int) -> None:
-    """Make sure the data (and its decode cache) exist; run on one rank before the others read."""
-    if cfg.data.format == "synth":
-        from dfl.data import synth
-
-        synth.generate(synth_root(cfg), silos=cfg.data.synth_sequences or num_silos, frames=cfg.data.synth_frames,
-                       size=cfg.data.input_size, seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
-    read_split(cfg, cfg.data.train)
-    read_split(cfg, cfg.data.test)
-
-
-def preflight(cfg: config.Config, num_silos: int) -> None:
-    """Check what every silo would refuse, in one process, before any silo starts (``dfl run`` calls it).
-
-    The data's labels are listed (not decoded): a missing folder, a malformed
-    label file or a missing image is one line here rather than N failed processes.
-
-    Raises:
-        DflError: naming the key, file or silo.
-    """
-    from dfl.data.loader import READERS
-
-    lam = cfg.eval.silos
-    if lam is not None and any(not 0 <= s < num_silos for s in lam):
-        raise DflError(f"eval.silos lists {lam}; silos are 0..{num_silos - 1}")
-    root = Path(cfg.data.root)
-    if root.exists() and not root.is_dir():
-        raise DflError(f"data.root {root} is a file; it must be the folder holding {cfg.data.train}/ and "
-                       f"{cfg.data.test}/")
-    if cfg.data.format == "synth":
-        return  # generated on first use
-    fmt = cfg.data.format
-    for key, split in (("data.train", cfg.data.train), ("data.test", cfg.data.test)):
-        path = root / split
-        if not path.exists():
-            raise DflError(f"{key}: {path} does not exist (data.root {root})")
-        READERS[fmt](path)
-
-
-def read_split(cfg: config.Config, split: str) -> Frames:
-    fmt = "dronet" if cfg.data.format == "synth" else cfg.data.format
-    size = (cfg.data.input_size, cfg.data.input_size)
-    return load_frames(Path(cfg.data.root) / split, fmt=fmt, size=size, channels=cfg.data.channels)
-
-
-def silo_frames(cfg: config.Config, rank: int, num_silos: int) -> tuple[Frames, Frames, list[np.ndarray]]:
-    """This silo's training frames, the training set as a whole (mapped, for baselines) and every silo's indices."""
-    train = read_split(cfg, cfg.data.train)
-    parts = partition(train, num_silos, method=cfg.data.partition, seed=cfg.train.seed, alpha=cfg.data.alpha)
-    return train.subset(parts[rank]), train, parts
-
-
-def load_split_for_silos(cfg: config.Config, num_silos: int) -> tuple[list[Frames], Frames, float]:
-    """Every silo's training frames, the test set and the training mean (the one-process view)."""
-    prepare_data(cfg, num_silos)
-    _, train, parts = silo_frames(cfg, 0, num_silos)
-    return [train.subset(p) for p in parts], capped_test(cfg), float(np.mean(train.angles))
-
-
-def capped_test(cfg: config.Config) -> Frames:
-    """The test split, thinned evenly to ``eval.max_frames`` if that is set."""
-    test = read_split(cfg, cfg.data.test)
-    if cfg.eval.max_frames is not None and len(test) > cfg.eval.max_frames:
-        test = test.subset(np.linspace(0, len(test) - 1, cfg.eval.max_frames).astype(np.int64))
-    return test
 
 
 class Silo:
@@ -208,12 +137,18 @@ class Silo:
             if not resume:
                 config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
-        self.frames, train_all, parts = silo_frames(cfg, rank, world)
+        self.frames, train_all, parts = silo_frames(cfg, rank, world, topo.labels)
         # Every silo scores its own model (local protocol) and its own domain (per-silo protocol).
-        self.test = capped_test(cfg)
-        domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
-        self.domain = None if domains is None else domains[rank]
-        self.train_mean = float(np.mean(train_all.angles))
+        self.local_data = is_local(cfg)
+        if self.local_data:  # its own test set is its domain; a shared one only the evaluator reads
+            self.test = own_test(cfg, rank, topo.labels)
+            self.domain = None if self.test is None else np.arange(len(self.test))
+            self.shared_test = capped_test(cfg) if rank == cfg.eval.evaluator else None
+        else:
+            self.test = capped_test(cfg)
+            domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
+            self.domain = None if domains is None else domains[rank]
+        self.train_mean, self.constant_rmse = self._baseline()
         lam = cfg.eval.silos
         if lam is not None and any(not 0 <= s < world for s in lam):
             raise DflError(f"eval.silos lists {lam}; silos are 0..{world - 1}")  # also in preflight
@@ -232,6 +167,21 @@ class Silo:
         self.silo_log = JsonlSink(self.run_dir / "silos" / f"silo_{rank:02d}.jsonl", keep_through_round=keep)
         self.global_log = JsonlSink(self.run_dir / "metrics.jsonl", keep_through_round=keep) if rank == 0 else None
         self.last_eval: dict | None = None
+
+    def _baseline(self) -> tuple[float, float]:
+        """The training mean and the constant predictor's test RMSE, from sums the silos all-reduce (no frames)."""
+        angles = self.frames.angles.astype(np.float64)
+        sums = torch.tensor([angles.sum(), len(angles)], dtype=torch.float64)
+        dist.all_reduce(sums, group=self.group)
+        mean = float(sums[0] / sums[1])
+        if not self.local_data:  # every silo holds the one test set
+            return mean, metrics.rmse(self.test.angles, np.full(len(self.test), mean))
+        # the shared test set if there is one (its evaluator's sums only), else every silo's own test set pooled
+        scored = self.shared_test if self.cfg.eval.shared_test is not None else self.test
+        part = np.zeros(5) if scored is None else residual_sums(scored.angles, np.full(len(scored), mean))
+        pooled = torch.from_numpy(part)
+        dist.all_reduce(pooled, group=self.group)
+        return mean, (from_sums(pooled.numpy())[0] if pooled[0] > 0 else float("nan"))
 
     def _resume(self) -> None:
         found = torch.tensor([-1], dtype=torch.int64)
@@ -265,6 +215,8 @@ class Silo:
         cfg = self.cfg
         row = {"round": res.round, "time": time.time(), "wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s,
                **{k: v for k, v in asdict(res).items() if k != "round"}}
+        if cfg.train.dp.enabled:
+            row["epsilon"] = self.trainer.privacy_spent()
         self.silo_log.write(row)
         last = res.round == cfg.train.rounds - 1
         if (res.round + 1) % cfg.eval.every == 0 or last:
@@ -288,30 +240,51 @@ class Silo:
         self.last_theta = theta
         model = assemble(cfg, theta, local_avg)
         recalibrate_batchnorm(model, self.frames, weight=self.eval_weight, group=self.group)
-        # per silo: [sum of own-model RMSE, silos, residual sums of the deployed model on own domain]
-        sums = np.zeros(7)
-        sums[0], sums[1] = metrics.rmse(self.test.angles, predict(self.model, self.test)), 1.0
-        self.model.train()
+        # per silo, summed over silos: [0:2] own-model RMSE on its test set and 1; [2:7] residual sums of the
+        # deployed model on its domain; [7:12] with local data, those of the federated model on its own test
+        # set, or the evaluator's on the shared one (the global protocol)
+        sums = np.zeros(12)
+        if self.test is not None and len(self.test):
+            sums[0], sums[1] = metrics.rmse(self.test.angles, predict(self.model, self.test)), 1.0
+            self.model.train()
         if self.domain is not None and len(self.domain):
             deployed = deployed_model(cfg, theta, own_local, self.frames)
-            sums[2:] = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
+            sums[2:7] = residual_sums(self.test.angles[self.domain], predict(deployed, self.test.subset(self.domain)))
+        if self.local_data:
+            scored = self.shared_test if cfg.eval.shared_test is not None else self.test
+            if scored is not None and len(scored):
+                sums[7:12] = residual_sums(scored.angles, predict(model, scored))
         packed = torch.from_numpy(sums)
         dist.all_reduce(packed, group=self.group)
+        epsilons = self._epsilons() if cfg.train.dp.enabled else None
         if self.rank == 0:
-            result = {"round": round, **score(model, self.test)}
-            if self.domain is not None:
-                result["per_silo_rmse"], result["per_silo_eva"] = from_sums(packed[2:].numpy())
+            if self.local_data:
+                rmse, eva = from_sums(packed[7:12].numpy())
+                result = {"round": round, "rmse": rmse, "eva": eva}
+            else:
+                result = {"round": round, **score(model, self.test)}
+            if self.domain is not None and packed[2] > 0:
+                result["per_silo_rmse"], result["per_silo_eva"] = from_sums(packed[2:7].numpy())
             result.update({"local_rmse": float(packed[0] / packed[1]), "consensus": consensus,
                            "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]})
+            if epsilons is not None:  # DP-SGD: what each silo has spent so far, at train.dp.delta
+                result.update({"epsilon": epsilons, "epsilon_max": max(epsilons), "delta": cfg.train.dp.delta})
             self.global_log.write(result)
             self.last_eval = result
             self.averaged = model
-            per_silo = "" if self.domain is None else f"  per-silo {result['per_silo_rmse']:.4f}"
+            per_silo = "" if "per_silo_rmse" not in result else f"  per-silo {result['per_silo_rmse']:.4f}"
             log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s  local %.4f  consensus %.2e",
                      round + 1, cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"], result["eva"],
                      per_silo, result["local_rmse"], consensus)
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
+
+    def _epsilons(self) -> list[float]:
+        """Every silo's spent epsilon (DP-SGD), gathered through one all-reduce of a vector with one slot per silo."""
+        slots = torch.zeros(self.world, dtype=torch.float64)
+        slots[self.rank] = self.trainer.privacy_spent()
+        dist.all_reduce(slots, group=self.group)
+        return [float(e) for e in slots]
 
     def train(self) -> None:
         if self.rank == 0:
@@ -347,15 +320,15 @@ class Silo:
         save_model(self.run_dir / "model.pt", self.averaged, name=self.cfg.model.name, input_shape=self.input_shape,
                    extra={"round": self.last_eval["round"], "topology": self.topo.name,
                           "overlay": self.cfg.topology.overlay})
-        write_summary(self.run_dir, self.last_eval, self.test, self.train_mean, cycle_ms=self.cycle_ms,
+        write_summary(self.run_dir, self.last_eval, self.constant_rmse, cycle_ms=self.cycle_ms,
                       num_silos=self.world, cfg=self.cfg, num_parameters=self.identity["num_parameters"])
         self.lock.release()
 
 
-def write_summary(run_dir: Path, last_eval: dict, test: Frames, train_mean: float, *, cycle_ms: float,
+def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle_ms: float,
                   num_silos: int, cfg: config.Config, num_parameters: int) -> dict:
     """Write ``summary.json`` (final metrics beside the constant baseline) and log it."""
-    summary = {**last_eval, "constant_rmse": metrics.rmse(test.angles, np.full(len(test), train_mean)),
+    summary = {**last_eval, "constant_rmse": constant_rmse,
                "cycle_time_ms": cycle_ms, "num_silos": num_silos, "rounds": cfg.train.rounds,
                "model": cfg.model.name, "num_parameters": num_parameters}
     tmp = run_dir / ".summary.json.tmp"
@@ -418,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         raise DflError("dfl.silo runs under torchrun: torchrun --standalone --nproc-per-node N -m dfl.silo --config F")
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     setup_logging(rank)
+    audit.install_from_env(f"silo_{rank:02d}")  # DFL_AUDIT=DIR: every file opened and every byte sent, recorded
     torch.set_num_threads(1)  # many silos share few cores
     cfg = resolve_config(args)
     set_exit_record(Path(cfg.output.dir), f"silo_{rank:02d}")

@@ -116,7 +116,7 @@ def mix_(views: list[mixing.OverlayView], messages: list[FlatMessage]) -> None:
 
 def simulate(cfg: config.Config, out: Path | None = None) -> dict:
     """Train ``cfg``'s federation in one process; returns the final evaluation."""
-    from dfl.silo import load_split_for_silos
+    from dfl.silodata import load_split_for_silos
 
     torch.set_num_threads(1)
     n = topology.load(cfg.topology.name).num_silos
