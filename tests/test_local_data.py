@@ -119,3 +119,25 @@ def test_silos_read_only_their_own_folders_and_send_only_the_model(silo_tree, tm
             **{k: v for k, v in collectives.items() if k[0] == "barrier"},
         }, collectives
         assert all(b == 0 for k, v in collectives.items() if k[0] == "barrier" for b in v)
+
+
+@pytest.mark.slow
+def test_evaluator_alone_scores_the_shared_test_set(silo_tree, synth4, tmp_path):
+    run_dir, audit_dir = tmp_path / "run", tmp_path / "audit"
+    shared = synth4 / "testing"
+    proc = torchrun(4, "--config", str(REPO / "launch" / "demo.yaml"),
+                    *local_sets(silo_tree, run_dir, f"eval.shared_test={shared}", "eval.evaluator=2"),
+                    env={"DFL_AUDIT": str(audit_dir)})
+    assert proc.returncode == 0, errors(proc)
+    for rank in range(4):
+        opened = read_files(audit_dir / f"silo_{rank:02d}.files.txt")
+        assert any(p.startswith(str(shared)) for p in opened) == (rank == 2), rank
+    from dfl.evaluate import score
+    from dfl.models import load_model
+
+    summary = json.loads((run_dir / "summary.json").read_text())
+    test = load_frames(shared, size=32)
+    model, _ = load_model(run_dir / "model.pt")
+    assert summary["rmse"] == pytest.approx(score(model, test)["rmse"], rel=1e-5)
+    mean = float(np.mean(np.concatenate([load_frames(silo_tree / n / "training", size=32).angles for n in NAMES])))
+    assert summary["constant_rmse"] == pytest.approx(float(np.sqrt(np.mean((test.angles - mean) ** 2))), rel=1e-5)
