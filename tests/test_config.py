@@ -12,7 +12,7 @@ from dfl.errors import DflError
 from conftest import REPO
 
 
-@pytest.mark.parametrize("name", ["demo", "gaia", "nws", "real", "gazebo", "carla"])
+@pytest.mark.parametrize("name", ["demo", "gaia", "nws", "real", "gazebo", "carla", "local"])
 def test_launch_configs_load(name):
     cfg = config.load_config(REPO / "launch" / f"{name}.yaml")
     assert cfg.topology.overlay == "ring" and cfg.train.rounds > 0
