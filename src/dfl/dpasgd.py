@@ -21,14 +21,20 @@ import dataclasses
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import nn
 
 from dfl.data import Frames, augment, to_float
+from dfl.errors import DflError
 from dfl.flat import FlatMessage, local_parameters
 from dfl.optim import Schedule, make_rule
+from dfl.privacy import DpSgd
+
+if TYPE_CHECKING:
+    from dfl.config import DpConfig
 
 log = logging.getLogger(__name__)
 
@@ -79,15 +85,21 @@ class LocalTrainer:
         momentum: Heavy-ball momentum of ``sgd``, ``qgm`` and local parameters.
         reset_state: ``adam``: clear the moments after every exchange.
         augment: Keyword arguments of :func:`dfl.data.augment`, or None for none.
+        dp: ``train.dp``; when enabled, steps are DP-SGD (:mod:`dfl.privacy`: Poisson
+            batches of expected size ``batch_size``, per-frame clipping, Gaussian noise).
     """
 
     def __init__(self, model: nn.Module, frames: Frames, *, batch_size: int, lr: float | Schedule, seed: int,
                  algorithm: str = "adam", message: FlatMessage | None = None, momentum: float = 0.9,
-                 reset_state: bool = False, augment: dict | None = None) -> None:
+                 reset_state: bool = False, augment: dict | None = None, dp: DpConfig | None = None) -> None:
         self.model = model
         self.images = torch.from_numpy(np.require(frames.images, requirements=["C", "W"]))  # own, writable copy
         self.angles = torch.from_numpy(np.ascontiguousarray(frames.angles))
-        self.sampler = MinibatchSampler(len(frames), batch_size, seed)
+        self.dp = None
+        if dp is not None and dp.enabled:
+            self.dp = DpSgd.from_config(model, len(frames), dp, batch_size=batch_size, seed=seed)
+        # DP-SGD's accountant assumes Poisson batches, so DP brings its own sampler
+        self.sampler = self.dp.sampler if self.dp is not None else MinibatchSampler(len(frames), batch_size, seed)
         self.schedule = lr if isinstance(lr, Schedule) else Schedule(lr)
         self.rule = make_rule(algorithm, model, message, momentum=momentum, reset_state=reset_state)
         self.augment = {k: v for k, v in (augment or {}).items() if v} or None
@@ -113,7 +125,7 @@ class LocalTrainer:
                             final=train.final_lr)
         return cls(model, frames, batch_size=train.batch_size, lr=schedule, seed=seed, algorithm=algorithm,
                    message=message, momentum=train.momentum, reset_state=train.optimizer_state == "reset",
-                   augment=dataclasses.asdict(train.augment))
+                   augment=dataclasses.asdict(train.augment), dp=train.dp)
 
     @contextlib.contextmanager
     def _own_rng(self) -> Iterator[None]:
@@ -133,7 +145,7 @@ class LocalTrainer:
         self.rule.end_round()
 
     def step(self) -> float:
-        """One minibatch step; returns its loss."""
+        """One minibatch step; returns its loss (with DP, the batch's summed loss over the expected batch size)."""
         idx = self.sampler.next()
         x = to_float(self.images[idx])
         y = self.angles[idx]
@@ -142,15 +154,23 @@ class LocalTrainer:
         self.model.train()
         with self._own_rng():
             self.model.zero_grad(set_to_none=True)
-            loss = self.loss_fn(self.model(x), y.unsqueeze(1))
-            loss.backward()
+            if self.dp is None:
+                batch_loss = self.loss_fn(self.model(x), y.unsqueeze(1))
+                batch_loss.backward()
+                loss = float(batch_loss.detach())
+            else:
+                loss = self.dp.backward(x, y)
             self.rule.step_(self.schedule.at(self.steps))
         self.steps += 1
-        return float(loss.detach())
+        return loss
+
+    def privacy_spent(self) -> float | None:
+        """Epsilon spent on this silo's frames so far at ``train.dp.delta``; None without DP."""
+        return self.dp.epsilon() if self.dp is not None else None
 
     def state_dict(self) -> dict:
         """Everything besides the shared parameters needed to continue bit for bit."""
-        return {
+        state = {
             "rule": self.rule.state_dict(),
             "sampler": self.sampler.state_dict(),
             "rng": self._rng_state.clone(),
@@ -159,8 +179,16 @@ class LocalTrainer:
             "buffers": {k: v.clone() for k, v in self.model.named_buffers()},
             "local": [p.detach().clone() for p in local_parameters(self.model)],
         }
+        if self.dp is not None:
+            state["dp"] = self.dp.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
+        if ("dp" in state) != (self.dp is not None):
+            raise DflError(f"cannot resume: the checkpoint was trained with train.dp.enabled {'dp' in state}, "
+                           f"the config says {self.dp is not None}")
+        if self.dp is not None:
+            self.dp.load_state_dict(state["dp"])
         self.rule.load_state_dict(state["rule"])
         self.sampler.load_state_dict(state["sampler"])
         self._rng_state = state["rng"].clone()

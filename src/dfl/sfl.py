@@ -253,6 +253,8 @@ class Federation:
                 self.server_log.write({**row, "time": time.time()})
             else:
                 row, pending = self.client_round(r, pending)
+                if cfg.train.dp.enabled:  # DP-SGD on the client: what it has spent so far, at train.dp.delta
+                    row = {**row, "epsilon": self.trainer.privacy_spent()}
                 self.log.write({**row, "time": time.time()})
             if (r + 1) % cfg.eval.every == 0 or r == cfg.train.rounds - 1:
                 self.evaluate(r, row)
