@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast faults demo gaia nws sfl table table-real overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale clean
+.PHONY: setup test test-fast faults demo gaia nws sfl table table-real overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange clean
 
 setup: $(STAMP)
 
@@ -59,7 +59,7 @@ overlays: setup
 	$(PY) -m dfl.overlay --topology nws --model fadnet
 
 ## benchmarks: about 30 minutes on 2 cores; writes bench/results.md
-bench: bench-convergence bench-links bench-comm bench-throughput bench-scale
+bench: bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange
 	$(PY) -m dfl.bench.report bench
 
 bench-convergence: setup
@@ -79,6 +79,10 @@ bench-throughput: setup
 
 bench-scale: setup
 	$(PY) -m dfl.bench.scale --topologies gaia,nws,geant --out bench/scale.json
+
+## Mixer.mix_ against a bare gloo exchange of the same FADNet 200x200 buffer, 11 silos on gaia, links off
+bench-exchange: setup
+	$(PY) -m dfl.bench.exchange --topology gaia --designs ring --rounds 100 --out bench/exchange.json
 
 clean:
 	rm -rf .venv .pytest_cache .hypothesis

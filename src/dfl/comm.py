@@ -31,7 +31,7 @@ from datetime import timedelta
 import torch
 import torch.distributed as dist
 
-from dfl.flat import FlatMessage
+from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name
 from dfl.links import LinkLayer
 from dfl.mixing import OverlayView
 
@@ -107,13 +107,55 @@ def _time_problem(field: str, value: float, now: float | None, ahead_s: float, c
     return None
 
 
+def _checksum_problem(value: float) -> str | None:
+    """Why a header checksum field cannot be verified on this silo, or None.
+
+    The field is ``kind * 2**32 + value`` (:mod:`dfl.flat`). A field that is no such integer can
+    match no payload; a kind this silo has no algorithm for is refused by name rather than
+    compared under another algorithm.
+    """
+    if not (value.is_integer() and 0 <= value < 2**53):  # False for NaN and infinities too
+        return f"fails its crc32 checksum (header {_show(value)}, not a checksum)"
+    kind = int(value) // KIND_SCALE
+    name = checksum_name(kind)
+    if name is None:
+        return f"has crc32 field of checksum kind {kind}, which no algorithm of this dfl has (known: " \
+               + ", ".join(f"{k} {n}" for n, k in CHECKSUMS.items()) + ")"
+    if IMPLEMENTATIONS[name] is None:
+        return f"uses checksum {name}, which this silo cannot compute: it needs {CHECKSUM_PACKAGES[name]}"
+    return None
+
+
+def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
+                  wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
+    """:func:`problem_with`'s reason, with the header it read (for the caller's stamps, so it is read once)."""
+    head = msg.read_header()
+    problem = (_integer_problem("round", head["round"], round)
+               or _integer_problem("sender", head["sender"], sender)
+               or _time_problem("virtual_s", head["virtual_s"], virtual_now, VIRTUAL_AHEAD_S,
+                                "this silo's emulated clock")
+               or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
+                                "; wall-clock link emulation needs all silos on one host")
+               or _checksum_problem(head["crc32"]))
+    if problem is not None:
+        return problem, head
+    # The payload only now, and under the algorithm the sender named: one pass for the checksum, one for finiteness.
+    crc = msg.checksum(checksum_name(int(head["crc32"]) // KIND_SCALE))
+    if head["crc32"] != crc:
+        return f"fails its crc32 checksum (header {_show(head['crc32'])}, payload {crc})", head
+    if not msg.all_finite():
+        return "holds non-finite values", head
+    return None, head
+
+
 def problem_with(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
                  wall_now: float | None = None) -> str | None:
     """Why a received message must not be used, or None if it is fine.
 
     Every header field is checked before anything uses it, the O(1) ones first; the
     payload is read only for a sound header. Nothing here raises: a malformed value
-    becomes the reason, which names the field.
+    becomes the reason, which names the field. The payload checksum is verified with the
+    algorithm the header names; one this silo cannot compute is a reason, never a guess.
 
     Args:
         msg: The received message.
@@ -123,21 +165,7 @@ def problem_with(msg: FlatMessage, sender: int, round: int, *, virtual_now: floa
         wall_now: The receiver's ``time.monotonic()`` where the wall stamp is used (links emulated), to refuse
             a stamp from the future; None skips that, as a clock on another host is not comparable.
     """
-    head = msg.read_header()
-    problem = (_integer_problem("round", head["round"], round)
-               or _integer_problem("sender", head["sender"], sender)
-               or _time_problem("virtual_s", head["virtual_s"], virtual_now, VIRTUAL_AHEAD_S,
-                                "this silo's emulated clock")
-               or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
-                                "; wall-clock link emulation needs all silos on one host"))
-    if problem is not None:
-        return problem
-    crc = msg.checksum()
-    if head["crc32"] != crc:  # a float compare: a NaN or fractional field is a mismatch, not an error
-        return f"fails its crc32 checksum (header {_show(head['crc32'])}, payload {crc})"
-    if not torch.isfinite(msg.payload).all():
-        return "holds non-finite values"
-    return None
+    return check_message(msg, sender, round, virtual_now=virtual_now, wall_now=wall_now)[0]
 
 
 @dataclass
@@ -178,6 +206,9 @@ class Mixer:
         self._pending: dict[int, dist.Work] = {}
         self._pending_round: int | None = None
         self._bad_streak = {j: 0 for j in view.in_weights}
+        # The own weight as a float32 scalar tensor made once: mul_ by a Python float would convert it to a
+        # fresh tensor every round; the product is the same (the float is rounded to float32 either way).
+        self._own_weight = torch.zeros((), dtype=message.buffer.dtype)
 
     def _post_receives(self, round: int) -> None:
         box = self._inbox[round % 2]
@@ -220,11 +251,10 @@ class Mixer:
         # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
         wall_now = time.monotonic() if self.links.emulate else None
         for j, weight in view.in_weights.items():
-            problem = problem_with(box[j], j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
+            problem, head = check_message(box[j], j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
             if problem is None:
                 self._bad_streak[j] = 0
                 accepted[j] = weight
-                head = box[j].read_header()
                 stamps[j] = (head["virtual_s"], head["wall_s"])
                 continue
             stats.rejected += 1
@@ -240,8 +270,11 @@ class Mixer:
 
         # A rejected neighbour's weight stays with this silo, so rows still sum to 1.
         own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
+        # The arithmetic and its order are dfl.simulate.mix_'s (own weight first, then in-neighbours in
+        # in_weights order), so processes and the one-process simulation agree bit for bit. All in place.
         with torch.no_grad():
-            msg.payload.mul_(own)
+            self._own_weight.fill_(own)
+            msg.payload.mul_(self._own_weight)
             for j, weight in accepted.items():
                 msg.payload.add_(box[j].payload, alpha=weight)
         return stats

@@ -9,19 +9,72 @@ The *payload* is what neighbours average: the parameters, followed for
 gradient tracking by a tracker of the same length (``copies=2``). After the
 payload (padded to an even count so the header is 8-byte aligned) sits a small
 float64 header: round, sender, the sender's emulated and wall send times, and
-a CRC32 of the payload bytes. One message per neighbour per round is the cheap
+a checksum of the payload bytes. One message per neighbour per round is the cheap
 shape on gloo (many small tensors cost ~10x more).
+
+The checksum field (``crc32``, its name kept from when zlib's CRC-32 was the only
+one) holds ``kind * 2**32 + value``: the 32-bit checksum and, above it, which
+algorithm the sender used (:data:`CHECKSUMS`), so a receiver verifies with the
+sender's algorithm or refuses a message it cannot verify, and a kind-0 header
+reads exactly as a plain CRC-32 did. CRC-32C (``pip install 'dfl[fast]'``,
+google-crc32c: SSE4.2/ARMv8 instructions, about 3x faster than zlib here) is
+used where installed, zlib's CRC-32 otherwise; every silo of one install picks
+the same one (:data:`DEFAULT_CHECKSUM`).
 """
 
 from __future__ import annotations
 
+import math
 import zlib
+from collections.abc import Callable
 
+import numpy as np
 import torch
 from torch import nn
 
 HEADER_FIELDS = ("round", "sender", "virtual_s", "wall_s", "crc32")
 HEADER_LEN = len(HEADER_FIELDS)
+
+#: Checksum algorithms by name, with the kind that the header's checksum field carries above its 32-bit value.
+#: Kinds are part of the wire format: a new algorithm takes a new number, and none is ever reused.
+CHECKSUMS = {"crc32": 0, "crc32c": 1}
+#: Where the package computing each one comes from, for a receiver's reason when it is missing.
+CHECKSUM_PACKAGES = {"crc32": "zlib (the standard library)", "crc32c": "google-crc32c (pip install 'dfl[fast]')"}
+KIND_SCALE = 2**32  # the checksum field is kind * KIND_SCALE + a 32-bit value, exact in a float64
+
+
+def _crc32c() -> Callable[[memoryview], int] | None:
+    """google-crc32c's function, or None where the package is missing."""
+    try:
+        import google_crc32c
+    except ImportError:
+        return None
+    return google_crc32c.value
+
+
+def _fast_crc32c() -> bool:
+    """Whether google-crc32c is its compiled extension (its pure-Python fallback is far slower than zlib)."""
+    try:
+        import google_crc32c
+    except ImportError:
+        return False
+    return google_crc32c.implementation == "c"
+
+
+#: The function computing each algorithm on this install; None where its package is missing.
+IMPLEMENTATIONS: dict[str, Callable[[memoryview], int] | None] = {"crc32": zlib.crc32, "crc32c": _crc32c()}
+#: What this install's senders use: the same on every silo of a federation started from one install.
+DEFAULT_CHECKSUM = "crc32c" if _fast_crc32c() else "crc32"
+
+
+def available_checksums() -> list[str]:
+    """The algorithms this install can compute, in :data:`CHECKSUMS` order."""
+    return [name for name in CHECKSUMS if IMPLEMENTATIONS[name] is not None]
+
+
+def checksum_name(kind: int) -> str | None:
+    """The algorithm of a header's checksum kind, or None for a kind no version of dfl defines."""
+    return next((name for name, k in CHECKSUMS.items() if k == kind), None)
 
 
 def message_numel(num_params: int, copies: int = 1) -> int:
@@ -38,34 +91,78 @@ class FlatMessage:
         copies: Vectors of that length in the payload: 1 (parameters) or 2
             (parameters and a gradient tracker).
         buffer: Use this tensor instead of a fresh one.
+        checksum: The algorithm :meth:`seal` uses (a key of :data:`CHECKSUMS` this install can
+            compute); None for :data:`DEFAULT_CHECKSUM`. Receiving does not depend on it: a
+            message is verified with the algorithm its header names.
     """
 
-    def __init__(self, num_params: int, *, copies: int = 1, buffer: torch.Tensor | None = None) -> None:
+    def __init__(self, num_params: int, *, copies: int = 1, buffer: torch.Tensor | None = None,
+                 checksum: str | None = None) -> None:
         assert copies in (1, 2), copies
         self.num_params = num_params
         self.copies = copies
         numel = message_numel(num_params, copies)
         self.buffer = torch.zeros(numel) if buffer is None else buffer
-        assert self.buffer.dtype == torch.float32 and self.buffer.numel() == numel
+        assert self.buffer.dtype == torch.float32 and self.buffer.numel() == numel and self.buffer.is_contiguous()
         size = num_params * copies
         self.payload = self.buffer[:size]
         self.params = self.buffer[:num_params]
         self.tracker = self.buffer[num_params:size] if copies == 2 else None
         self.header = self.buffer[size + size % 2 :].view(torch.float64)
+        self.checksum_name = DEFAULT_CHECKSUM if checksum is None else checksum
+        # Views made once: the checksum reads the payload's bytes and the header is read and written in
+        # place, so no round allocates (the buffer's memory never moves, parameters are views into it).
+        self._payload_np = self.payload.numpy()
+        self._payload_bytes = self._payload_np.data
+        self._header_np = self.header.numpy()
+        self._sum = torch.zeros((), dtype=torch.float32)
+        self._sum_np = self._sum.numpy()
+
+    @property
+    def checksum_name(self) -> str:
+        """The algorithm :meth:`seal` uses."""
+        return self._checksum_name
+
+    @checksum_name.setter
+    def checksum_name(self, name: str) -> None:
+        if IMPLEMENTATIONS.get(name) is None:
+            why = "unknown" if name not in CHECKSUMS else f"needs {CHECKSUM_PACKAGES[name]}"
+            raise ValueError(f"checksum {name!r}: {why}; this install computes {', '.join(available_checksums())}")
+        self._checksum_name = name
 
     @property
     def nbytes(self) -> int:
         return self.buffer.numel() * 4
 
-    def checksum(self) -> int:
-        return zlib.crc32(self.payload.numpy().data)
+    def checksum(self, name: str | None = None) -> int:
+        """The header's checksum field for the payload as it is now: ``kind * 2**32 + value``.
+
+        Args:
+            name: The algorithm (one this install computes); None for this message's own.
+        """
+        name = self._checksum_name if name is None else name
+        return CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
+
+    def all_finite(self) -> bool:
+        """Whether every payload value is finite, without allocating.
+
+        A float sum is finite only if every term is (a NaN or an infinity makes it NaN or
+        infinite), so one vectorised pass answers for the usual message; a sum that is not
+        finite (a bad value, or finite values overflowing float32) gets the exact elementwise test.
+        """
+        torch.sum(self.payload, dim=0, out=self._sum)
+        if math.isfinite(float(self._sum_np)):
+            return True
+        return bool(np.isfinite(self._payload_np).all())
 
     def seal(self, *, round: int, sender: int, virtual_s: float, wall_s: float) -> None:
         """Write the header for the payload as it is now."""
-        self.header.copy_(torch.tensor([round, sender, virtual_s, wall_s, self.checksum()], dtype=torch.float64))
+        head = self._header_np  # written in place, field by field in HEADER_FIELDS order: no temporary tensor
+        head[0], head[1], head[2], head[3] = round, sender, virtual_s, wall_s
+        head[4] = self.checksum()
 
     def read_header(self) -> dict[str, float]:
-        return dict(zip(HEADER_FIELDS, self.header.tolist()))
+        return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
 
 
 def shared_parameters(model: nn.Module) -> list[nn.Parameter]:

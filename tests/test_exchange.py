@@ -1,0 +1,250 @@
+"""The exchange's fast path: the checksum a header names, allocation-free rounds, and its benchmark.
+
+The sender's checksum algorithm travels in the header's checksum field (``kind * 2**32 + value``);
+receivers verify with that algorithm or refuse the message naming it. ``Mixer.mix_`` allocates
+nothing per round once warm (torch and numpy alike), and ``python -m dfl.bench.exchange`` runs end
+to end at a tiny size.
+"""
+
+import json
+import math
+import tracemalloc
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dfl import flat
+from dfl.bench import exchange
+from dfl.comm import Mixer, problem_with
+from dfl.flat import CHECKSUMS, HEADER_FIELDS, KIND_SCALE, FlatMessage, available_checksums
+from dfl.links import LinkLayer
+from dfl.mixing import OverlayView
+
+from procs import spawn
+
+N = 6
+ROUND, SENDER = 5, 1
+FIELD = HEADER_FIELDS.index("crc32")
+have_crc32c = pytest.mark.skipif("crc32c" not in available_checksums(), reason="google-crc32c not installed")
+EVERY = [pytest.param(name, marks=have_crc32c if name == "crc32c" else ()) for name in CHECKSUMS]
+
+
+def sealed(checksum: str | None = None, values=None) -> FlatMessage:
+    msg = FlatMessage(N, checksum=checksum)
+    msg.payload.copy_(torch.arange(N, dtype=torch.float32) + 0.5 if values is None else torch.tensor(values))
+    msg.seal(round=ROUND, sender=SENDER, virtual_s=2.0, wall_s=100.0)
+    return msg
+
+
+def check(msg: FlatMessage) -> str | None:
+    return problem_with(msg, SENDER, ROUND, virtual_now=1.0, wall_now=100.5)
+
+
+# ---------------------------------------------------------------------------------------- the checksum choice
+
+
+@have_crc32c
+def test_crc32c_sender_and_receiver_agree():
+    import google_crc32c
+
+    msg = sealed("crc32c")
+    field = msg.read_header()["crc32"]
+    assert field == CHECKSUMS["crc32c"] * KIND_SCALE + google_crc32c.value(msg.payload.numpy().tobytes())
+    assert field // KIND_SCALE == 1
+    assert check(msg) is None
+
+
+def test_kind_zero_is_the_plain_zlib_crc32_as_before():
+    msg = sealed("crc32")
+    assert msg.read_header()["crc32"] == zlib.crc32(msg.payload.numpy().tobytes())
+    assert check(msg) is None
+
+
+def test_the_default_is_the_fast_one_where_installed():
+    fast = "crc32c" in available_checksums() and flat._fast_crc32c()
+    assert flat.DEFAULT_CHECKSUM == ("crc32c" if fast else "crc32")
+    assert FlatMessage(N).checksum_name == flat.DEFAULT_CHECKSUM
+
+
+class _Done:
+    def wait(self, timeout=None):
+        return True
+
+
+@pytest.mark.parametrize("sender", EVERY)
+@pytest.mark.parametrize("receiver", EVERY)
+def test_a_mixer_verifies_with_the_senders_algorithm_whatever_its_own(sender, receiver, monkeypatch):
+    """Over an in-process stand-in for gloo: the receiver's own checksum is only what it sends."""
+    from dfl import comm
+
+    neighbour = sealed(sender)
+    monkeypatch.setattr(comm.dist, "irecv", lambda buffer, src: (buffer.copy_(neighbour.buffer), _Done())[1])
+    monkeypatch.setattr(comm.dist, "isend", lambda buffer, dst: _Done())
+    view = OverlayView(rank=0, labels=("A", "B"), self_weight=0.5, in_weights={1: 0.5}, out_neighbours=(1,),
+                       transit_ms={1: 1.0})
+    own = FlatMessage(N, checksum=receiver)
+    mixer = Mixer(view, own, LinkLayer(view, emulate=False, compute_ms=1.0), timeout_s=5.0)
+    neighbour.seal(round=0, sender=1, virtual_s=0.0, wall_s=1.0)
+    assert mixer.mix_(0, last=True).rejected == 0
+    assert torch.equal(own.payload, 0.5 * neighbour.payload)  # own payload was zeros
+    assert own.read_header()["crc32"] // KIND_SCALE == CHECKSUMS[receiver]
+
+
+@pytest.mark.parametrize("name", EVERY)
+@pytest.mark.parametrize("byte", [0, 5, 4 * N - 1])
+def test_a_corrupted_payload_fails_under_either_checksum(name, byte):
+    msg = sealed(name)
+    before = msg.checksum()
+    msg.payload.numpy().view(np.uint8)[byte] ^= 0x01  # one bit flipped after sealing
+    assert check(msg) == f"fails its crc32 checksum (header {before}, payload {msg.checksum()})"
+
+
+@pytest.mark.parametrize("name", EVERY)
+def test_non_finite_values_are_refused_under_either_checksum(name):
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        assert check(sealed(name, [1.0, bad, 2.0, 3.0, 4.0, 5.0])) == "holds non-finite values"
+
+
+def test_an_unknown_checksum_kind_is_refused_naming_it():
+    msg = sealed("crc32")
+    msg.header[FIELD] = 7 * KIND_SCALE + zlib.crc32(msg.payload.numpy().tobytes())
+    got = check(msg)
+    assert got.startswith("has crc32 field of checksum kind 7, which no algorithm of this dfl has"), got
+    assert "0 crc32" in got and "1 crc32c" in got
+
+
+def test_a_checksum_this_silo_cannot_compute_is_refused_not_miscompared(monkeypatch):
+    msg = sealed("crc32")
+    msg.header[FIELD] = CHECKSUMS["crc32c"] * KIND_SCALE + 12345
+    monkeypatch.setitem(flat.IMPLEMENTATIONS, "crc32c", None)  # as on an install without google-crc32c
+    got = check(msg)
+    assert got == "uses checksum crc32c, which this silo cannot compute: it needs google-crc32c " \
+                  "(pip install 'dfl[fast]')", got
+    with pytest.raises(ValueError, match="checksum 'crc32c': needs google-crc32c"):
+        FlatMessage(N, checksum="crc32c")
+    with pytest.raises(ValueError, match="checksum 'md5': unknown"):
+        FlatMessage(N, checksum="md5")
+
+
+@pytest.mark.parametrize("value", [-1.0, 2.0**53, float("nan"), 1.5])
+def test_a_checksum_field_that_is_no_checksum_is_refused(value):
+    msg = sealed()
+    msg.header[FIELD] = value
+    assert check(msg).startswith("fails its crc32 checksum (header ")
+
+
+def test_finiteness_is_exact_when_the_sum_overflows():
+    big = float(np.finfo(np.float32).max)
+    msg = sealed(values=[big, big, big, -big, 1.0, 2.0])  # finite, but the float32 sum overflows
+    assert not math.isfinite(float(msg.payload.sum())) and msg.all_finite()
+    assert check(msg) is None
+    assert not sealed(values=[big, big, float("nan"), 0.0, 0.0, 0.0]).all_finite()
+    assert not sealed(values=[float("inf"), -float("inf"), 0.0, 0.0, 0.0, 0.0]).all_finite()
+
+
+# ---------------------------------------------------------------------------------------- no per-round allocation
+
+ROUNDS = 6
+PARAMS = 20_000
+
+
+def pair_view(rank: int) -> OverlayView:
+    other = 1 - rank
+    return OverlayView(rank=rank, labels=("A", "B"), self_weight=0.5, in_weights={other: 0.5},
+                       out_neighbours=(other,), transit_ms={other: 1.0})
+
+
+def buffer_pointers(mixer: Mixer) -> list[int]:
+    return [mixer.message.buffer.data_ptr()] + [m.buffer.data_ptr() for box in mixer._inbox for m in box.values()]
+
+
+def allocation_worker(rank, world, out_dir):
+    from torch.profiler import ProfilerActivity, profile
+
+    view = pair_view(rank)
+    msg = FlatMessage(PARAMS)
+    msg.payload.copy_(torch.linspace(-1, 1, PARAMS) * (rank + 1))
+    mixer = Mixer(view, msg, LinkLayer(view, emulate=False, compute_ms=1.0), timeout_s=30)
+    r, result = 0, {name: {"rejected": 0} for name in available_checksums()}
+
+    def rounds(name: str, count: int, *, last: bool = False) -> None:
+        nonlocal r
+        msg.checksum_name = name
+        for k in range(count):
+            result[name]["rejected"] += mixer.mix_(r, last=last and k == count - 1).rejected
+            r += 1
+
+    for name in result:
+        rounds(name, 3)  # warm-up: gloo's pairs, lazy imports, first calls
+    pointers = buffer_pointers(mixer)
+    for name in result:  # Python and numpy objects (tracemalloc sees numpy's arrays)
+        tracemalloc.start()
+        base = tracemalloc.get_traced_memory()[0]
+        rounds(name, ROUNDS)
+        result[name]["python_peak"] = tracemalloc.get_traced_memory()[1] - base
+        tracemalloc.stop()
+    # Tensors: the profiler's allocation records. No receive may be outstanding when it stops (gloo would
+    # report the finished work to a profiler that is gone: a crash at exit), hence one session, ending on
+    # a last round.
+    names = list(result)
+    with profile(activities=[ProfilerActivity.CPU], profile_memory=True) as prof:
+        for name in names:
+            rounds(name, ROUNDS, last=name == names[-1])
+    result["torch_allocs"] = [(e.name, e.cpu_memory_usage) for e in prof.events() if e.cpu_memory_usage > 0]
+    result["same_buffers"] = buffer_pointers(mixer) == pointers
+    (Path(out_dir) / f"alloc_{rank}.json").write_text(json.dumps(result))
+
+
+def test_mix_allocates_nothing_per_round(tmp_path):
+    spawn(allocation_worker, 2, str(tmp_path))
+    payload_bytes = PARAMS * 4
+    for rank in range(2):
+        result = json.loads((tmp_path / f"alloc_{rank}.json").read_text())
+        assert result.pop("torch_allocs") == [], rank  # no tensor at all, not even a scalar
+        assert result.pop("same_buffers"), rank  # the message and both inbox sets stay where they were
+        assert set(result) == set(available_checksums())
+        for name, got in result.items():
+            assert got["rejected"] == 0, (rank, name)
+            # a few small objects per round (the gloo work handles, the stats), nothing payload-sized
+            assert got["python_peak"] < payload_bytes / 8, (rank, name, got["python_peak"])
+
+
+# ---------------------------------------------------------------------------------------- the benchmark
+
+TRIANGLE = """graph [
+  name "triangle"
+  distance_unit "km"
+  node [ id 0 label "A" ]
+  node [ id 1 label "B" ]
+  node [ id 2 label "C" ]
+  edge [ source 0 target 1 distance 100.0 ]
+  edge [ source 1 target 2 distance 250.0 ]
+  edge [ source 2 target 0 distance 400.0 ]
+]
+"""
+
+
+def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
+    gml = tmp_path / "triangle.gml"
+    gml.write_text(TRIANGLE)
+    out = tmp_path / "exchange.json"
+    assert exchange.main(["--topology", str(gml), "--params", "2000", "--rounds", "4", "--block", "2",
+                          "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert [r["checksum"] for r in rows] == available_checksums()
+    for r in rows:
+        assert r["silos"] == 3 and r["design"] == "ring" and r["message_bytes"] == flat.message_numel(2000) * 4
+        for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms"):
+            assert math.isfinite(r[key]) and r[key] > 0, (key, r)
+    printed = capsys.readouterr().out
+    assert "mix_ / bare (wall)" in printed and f"**{rows[0]['wall_ratio']:.2f}**" in printed
+
+
+def test_the_benchmark_refuses_a_checksum_it_cannot_time():
+    from dfl.errors import DflError
+
+    with pytest.raises(DflError, match="--checksums 'md5': this install computes crc32"):
+        exchange.parse_checksums("md5")
