@@ -250,6 +250,7 @@ class SflConfig:
 class OutputConfig:
     dir: str = "runs/latest"
     log_every: int = 0  # per-round status lines on rank 0 (0 = only at evaluations)
+    tensorboard: bool = False  # also write RUN_DIR/tensorboard/ event files (dfl.tensorboard; needs tensorboardX)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -31,7 +31,7 @@ LOCK_FILE = ".lock"
 STATE_FILES = ("config.yaml", "metrics.jsonl", "server.jsonl", "summary.json", "model.pt")
 STATE_GLOBS = ("checkpoints/silo_*/round_*.pt", "silos/*.jsonl", "models/*.pt")
 # What --overwrite removes besides the files above (the launcher's own torchrun.log is kept and appended to)
-CLEARED = ("checkpoints", "silos", "models", "plots", "failure.json")
+CLEARED = ("checkpoints", "silos", "models", "plots", "tensorboard", "failure.json")
 
 
 class RunLock:
