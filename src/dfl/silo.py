@@ -23,13 +23,82 @@ Options: ``--set key=value`` (any config key, repeatable), ``--resume RUN_DIR``
 
 from __future__ import annotations
 
+import gc
+import sys
+import time
+
+# Start-up clock for the process report: Unix time and this process's CPU seconds at each phase. It starts here,
+# before the heavy imports, so what came before (interpreter start, runpy, the dfl package) shows apart from them.
+_PHASES: dict[str, tuple[float, float]] = {"module_start": (time.time(), time.process_time())}
+# While torch imports, the cyclic collector walks the growing heap of module objects over and over (a sixth of
+# the import's CPU here) and finds next to nothing: it is off until the imports are done, and what they made
+# is frozen then (kept out of every later collection), not left for the next one to walk.
+_GC_WAS_ENABLED = gc.isenabled()
+gc.disable()
+
+
+def _mark(phase: str) -> None:
+    """Record that start-up reached ``phase`` (the last record of a name wins)."""
+    _PHASES[phase] = (time.time(), time.process_time())
+
+
+class _ImportClock:
+    """A meta-path finder that times the first import of a few heavy packages, whoever imports them and when.
+
+    Times are inclusive (what the package imports counts), as ``python -X importtime`` shows cumulatively; a
+    package never imported has no entry, which is how the report shows that a silo did without it.
+    """
+
+    dfl_import_clock = True  # found by this mark, not by class, when silo.py runs twice (as __main__ and imported)
+    WATCH = ("torch", "cv2", "matplotlib", "torch._dynamo")
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.cpu_s: dict[str, float] = {}  # the same in this process's CPU time (wall time includes waiting for a core)
+        self.done_at: dict[str, float] = {}  # Unix time each finished: before the first round or after
+
+    def find_spec(self, name, path=None, target=None):
+        if name not in self.WATCH or name in self.seconds:
+            return None
+        for finder in sys.meta_path:
+            spec = None if finder is self or not hasattr(finder, "find_spec") else finder.find_spec(name, path, target)
+            if spec is not None:
+                break
+        else:
+            return None
+        if spec.loader is not None and hasattr(spec.loader, "exec_module"):  # loaders are made per spec
+            exec_module = spec.loader.exec_module
+
+            def timed(module) -> None:
+                t0, c0 = time.perf_counter(), time.process_time()
+                try:
+                    exec_module(module)
+                finally:  # an outer (re-entrant) import overwrites an inner one, as cv2's does
+                    self.seconds[name], self.cpu_s[name] = time.perf_counter() - t0, time.process_time() - c0
+                    self.done_at[name] = time.time()
+
+            spec.loader.exec_module = timed
+        return spec
+
+
+def _import_clock() -> _ImportClock:
+    for finder in sys.meta_path:
+        if getattr(finder, "dfl_import_clock", False):
+            return finder
+    clock = _ImportClock()
+    sys.meta_path.insert(0, clock)
+    return clock
+
+
+_IMPORTS = _import_clock()
+
+# The imports come after the clocks on purpose (E402 is meant here).
 import argparse
+import functools
 import json
 import logging
 import os
 import signal
-import sys
-import time
 from dataclasses import asdict
 from datetime import timedelta
 from pathlib import Path
@@ -39,7 +108,7 @@ import psutil
 import torch
 import torch.distributed as dist
 
-from dfl import audit, checkpoint, config, mixing, overlay, rundir, topology
+from dfl import audit, checkpoint, config, mixing, overlay, rundir, tensorboard, topology
 from dfl.comm import Mixer, PeerFailure, gloo_reason
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer, RoundResult, run
@@ -53,6 +122,10 @@ from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, r
 from dfl.runlog import JsonlSink, exit_record_path, setup_logging, write_exit_record
 from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames
 
+gc.freeze()
+if _GC_WAS_ENABLED:
+    gc.enable()
+_mark("imports_done")
 log = logging.getLogger("dfl.silo")
 
 # Where this process records how it failed, once the run directory is known (see entry()).
@@ -125,9 +198,11 @@ class Silo:
         # No silo can be more rounds ahead of another than the overlay's diameter (each round needs every
         # in-neighbour's message of that round), so a checkpoint that old exists on every silo.
         self.max_skew = overlay.diameter(self.overlay)
+        _mark("model_overlay")
 
         # Collectives (evaluation, barriers) get their own group, apart from the exchange.
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
+        _mark("second_group")
         if rank == 0:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.lock = rundir.claim(self.run_dir)
@@ -137,6 +212,7 @@ class Silo:
             if not resume:
                 config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
+        _mark("data_prepared")  # by rank 0; the others waited for it
         self.frames, train_all, parts = silo_frames(cfg, rank, world, topo.labels)
         # Every silo scores its own model (local protocol) and its own domain (per-silo protocol).
         self.local_data = is_local(cfg)
@@ -148,6 +224,7 @@ class Silo:
             self.test = capped_test(cfg)
             domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
             self.domain = None if domains is None else domains[rank]
+        _mark("data_read")
         self.train_mean, self.constant_rmse = self._baseline()
         lam = cfg.eval.silos
         if lam is not None and any(not 0 <= s < world for s in lam):
@@ -166,6 +243,8 @@ class Silo:
         keep = self.start_round - 1 if resume else None
         self.silo_log = JsonlSink(self.run_dir / "silos" / f"silo_{rank:02d}.jsonl", keep_through_round=keep)
         self.global_log = JsonlSink(self.run_dir / "metrics.jsonl", keep_through_round=keep) if rank == 0 else None
+        # after the sinks: on resume the event files are rebuilt from the rows they kept
+        self.tb = tensorboard.open_sinks(self.run_dir, rank, cfg.output.tensorboard, resume=resume)
         self.last_eval: dict | None = None
 
     def _baseline(self) -> tuple[float, float]:
@@ -218,6 +297,7 @@ class Silo:
         if cfg.train.dp.enabled:
             row["epsilon"] = self.trainer.privacy_spent()
         self.silo_log.write(row)
+        self.tb.silo_row(row)
         last = res.round == cfg.train.rounds - 1
         if (res.round + 1) % cfg.eval.every == 0 or last:
             self.evaluate(res.round, row)
@@ -270,6 +350,7 @@ class Silo:
             if epsilons is not None:  # DP-SGD: what each silo has spent so far, at train.dp.delta
                 result.update({"epsilon": epsilons, "epsilon_max": max(epsilons), "delta": cfg.train.dp.delta})
             self.global_log.write(result)
+            self.tb.evaluation(result)
             self.last_eval = result
             self.averaged = model
             per_silo = "" if "per_silo_rmse" not in result else f"  per-silo {result['per_silo_rmse']:.4f}"
@@ -292,8 +373,11 @@ class Silo:
                      "rounds %d..%d", self.topo.name, self.world, self.cfg.topology.overlay, self.cycle_ms,
                      self.cfg.model.name, self.input_shape, self.identity["num_parameters"], self.message.nbytes,
                      self.start_round, self.cfg.train.rounds - 1)
+        _mark("setup_done")
+        self.memory_first = memory_mb()  # before the barrier, so reading it delays no clock
         dist.barrier(group=self.group)  # start both clocks together, after every silo's set-up
         self.links.wall_origin = time.monotonic()
+        _mark("first_round")
         self.startup_s = time.time() - psutil.Process().create_time()
         if self.start_round < self.cfg.train.rounds:
             run(self.trainer, self.mixer, self.links, local_steps=self.cfg.train.local_steps,
@@ -302,8 +386,10 @@ class Silo:
             self.evaluate(self.cfg.train.rounds - 1, {"wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s})
         if self.cfg.model.norm == "local":
             self.save_deployed()
+        self.tb.close()
         dist.barrier(group=self.group)
-        write_process_report(self.run_dir / "silos" / f"silo_{self.rank:02d}.process.json", self.startup_s)
+        write_process_report(self.run_dir / "silos" / f"silo_{self.rank:02d}.process.json", self.startup_s,
+                             self.memory_first)
         if self.rank == 0:
             self.finish()
 
@@ -341,15 +427,81 @@ def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle
     return summary
 
 
-def write_process_report(path: Path, startup_s: float) -> None:
-    """Start-up time (process start to first round) and peak resident memory of this process."""
+def memory_mb() -> dict[str, float]:
+    """This process's memory in MB: ``uss`` (pages only it holds: what one more silo costs), ``pss`` (shared pages
+    split among their sharers: summed over processes, what the machine holds) and ``rss`` (shared pages counted
+    whole in every process, so torch's libraries once per silo)."""
+    info = psutil.Process().memory_full_info()
+    return {k: getattr(info, k) / 2**20 for k in ("uss", "pss", "rss")}
+
+
+def write_process_report(path: Path, startup_s: float, memory_first: dict | None = None) -> None:
+    """Start-up time (process start to first round) and its phases, import times, and memory of this process.
+
+    ``phases`` are Unix times, ``cpu_s`` this process's CPU seconds at each (``process_start`` is psutil's
+    create time, CPU 0); ``imports_s`` the inclusive import time of torch, cv2, matplotlib and torch._dynamo where
+    imported at all, ``imports_cpu_s`` the same in CPU seconds, ``imports_at`` when each finished; ``memory_mb``
+    USS/PSS/RSS at the first round and now, at the end.
+    """
     import resource
 
+    phases = {"process_start": (psutil.Process().create_time(), 0.0), **_PHASES}
     report = {"startup_s": startup_s, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-              "pid": os.getpid(), "host": os.uname().nodename}
+              "pid": os.getpid(), "host": os.uname().nodename,
+              "phases": {k: t for k, (t, _) in phases.items()}, "cpu_s": {k: c for k, (_, c) in phases.items()},
+              "imports_s": dict(_IMPORTS.seconds), "imports_cpu_s": dict(_IMPORTS.cpu_s),
+              "imports_at": dict(_IMPORTS.done_at),
+              "memory_mb": {"first_round": memory_first, "end": memory_mb()}}
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(report))
     os.replace(tmp, path)
+
+
+def keep_dynamo_unimported() -> None:
+    """Keep torch.optim from importing torch._dynamo in a silo: about 1 s of CPU and 55 MB of memory per process.
+
+    torch imports torch._dynamo (and sympy with it) when an optimiser is first built and stepped, only to tell a
+    torch.compile that might be tracing not to: ``torch._disable_dynamo`` wraps Optimizer.add_param_group,
+    zero_grad, state_dict and load_state_dict, and ``_use_grad_for_differentiable`` each optimiser's step (grad
+    mode off, graph breaks). Nothing can be compiling while torch._dynamo is not imported, so until it is, calling
+    the wrapped function itself (in the same grad mode) does the same; this arranges that, and hands back to torch's
+    own wrappers once anything imports torch._dynamo. Wrappers are recognised by their code; any other (another
+    torch version) is left alone, which loses only the saving.
+    """
+    from torch.optim import optimizer as torch_optimizer
+
+    disabled = torch._disable_dynamo(lambda: None).__code__
+    for wrapper in vars(torch_optimizer.Optimizer).values():
+        fn = getattr(wrapper, "__wrapped__", None)  # the method itself; torch caches its disabled form on it
+        if getattr(wrapper, "__code__", None) is disabled and fn is not None and not hasattr(fn, "__dynamo_disable"):
+            setattr(fn, "__dynamo_disable", _until_dynamo(fn, wrapper))
+    use_grad = torch_optimizer._use_grad_for_differentiable(lambda self: None).__code__
+    for cls in (torch.optim.Adam, torch.optim.SGD):  # dfl.optim's TorchRule; before any is built (and hooked)
+        step = vars(cls).get("step")
+        if getattr(step, "__code__", None) is use_grad and hasattr(step, "__wrapped__"):
+            cls.step = _step_until_dynamo(step)
+
+
+def _until_dynamo(fn, wrapper):
+    """What ``torch._disable_dynamo`` caches for ``fn`` while torch._dynamo is not imported."""
+    def call(*args, **kwargs):
+        if "torch._dynamo" in sys.modules:  # from now on torch.compile may run: torch's own disabled form
+            delattr(fn, "__dynamo_disable")
+            return wrapper(*args, **kwargs)
+        return fn(*args, **kwargs)
+    return call
+
+
+def _step_until_dynamo(use_grad_step):
+    """An optimiser's step as ``_use_grad_for_differentiable`` runs it, less its graph breaks (which import dynamo)."""
+    raw = use_grad_step.__wrapped__
+
+    def step(self, *args, **kwargs):
+        if "torch._dynamo" in sys.modules:
+            return use_grad_step(self, *args, **kwargs)
+        with torch.set_grad_enabled(self.defaults["differentiable"]):
+            return raw(self, *args, **kwargs)
+    return functools.wraps(raw)(step)
 
 
 def inject_fault(rank: int, round: int) -> None:
@@ -393,10 +545,13 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(rank)
     audit.install_from_env(f"silo_{rank:02d}")  # DFL_AUDIT=DIR: every file opened and every byte sent, recorded
     torch.set_num_threads(1)  # many silos share few cores
+    keep_dynamo_unimported()
     cfg = resolve_config(args)
     set_exit_record(Path(cfg.output.dir), f"silo_{rank:02d}")
     resume = args.resume is not None or int(os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")) > 0
+    _mark("config")
     init_process_group(timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
+    _mark("rendezvous")
     try:
         silo = Silo(cfg, rank, world, resume, overwrite=args.overwrite)
         silo.train()

@@ -16,8 +16,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
+
+# cv2 is imported where an image is decoded or resized, not here: a silo whose frames come from the decode
+# cache never needs it, and importing it costs every silo process time and memory before its first round.
 
 # DroNet's geometry: everything is resized to this, then cropped to 200x200.
 BASE_RESIZE_WH = (320, 240)
@@ -73,6 +75,8 @@ def decode(data: bytes, channels: int) -> np.ndarray:
         # cv2.imdecode asserts on an empty buffer (a cv2.error naming no file), so say it here.
         raise CorruptImageError("empty file (0 bytes)")
     check_complete(data)
+    import cv2
+
     flag = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
     try:
         image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag)
@@ -94,6 +98,8 @@ def crop_to_input(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
             resized to 4:3 regardless, as DroNet does).
         size: model input ``(H, W)``.
     """
+    import cv2
+
     height, width = size
     resized = cv2.resize(image, resize_shape(size), interpolation=cv2.INTER_AREA)
     rows, cols = resized.shape[:2]
@@ -114,6 +120,8 @@ def fit_to_input(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if rows != cols:
         return crop_to_input(image, size)
     if (rows, cols) != size:
+        import cv2
+
         image = cv2.resize(image, (size[1], size[0]), interpolation=cv2.INTER_AREA)
     return image[np.newaxis]
 

@@ -32,7 +32,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dfl.data import world as scenes
@@ -114,6 +113,8 @@ def _test_drive(num_worlds: int, num_frames: int, seed: int) -> list[FrameSpec]:
 def _render_chunk(images: Path, first: int, specs: list[FrameSpec], worlds: list[scenes.World],
                   size: int) -> list[float]:
     """Render frames ``first, first+1, ...`` of one experiment as JPEGs; return their angles."""
+    import cv2  # here, not at the top: every silo imports this module (protocols reads DOMAINS_FILE)
+
     width, height = frame_shape(size)
     angles = []
     for index, spec in enumerate(specs, start=first):

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
+
+# cv2 is imported by the functions that draw, not here: dfl.data.synth (and through it every silo, for its
+# DOMAINS_FILE name) imports this module, and a silo never renders a frame.
 
 # Sharpest curve: radius 1/KAPPA_MAX = 40 m, a tight bend that shows well before the horizon.
 KAPPA_MAX = 0.025
@@ -106,6 +108,8 @@ def make_world(condition: tuple[str, str], steering_bias: float, rng: np.random.
     lighting, weather = condition
     fog = {"fog": rng.uniform(18.0, 35.0), "rain": rng.uniform(60.0, 90.0), "snow": rng.uniform(45.0, 70.0)}
     yellow = rng.random() < 0.4
+    import cv2
+
     # Mountains/treeline on the horizon, smoothed noise sampled across a wide panorama.
     skyline = cv2.GaussianBlur(rng.random((1, 2048)).astype(np.float32), (0, 0), 25).ravel()
     skyline = (skyline - skyline.min()) / (np.ptp(skyline) + 1e-6)
@@ -157,6 +161,8 @@ def render(
         rng: per-frame noise (texture, trees, rain, snow).
         width, height: frame size in pixels.
     """
+    import cv2
+
     light = LIGHTS[world.lighting]
     f = FOCAL * width
     horizon = height * 0.42 - world.pitch * f
@@ -246,6 +252,8 @@ def _draw_roadside(
     rng: np.random.Generator, f: float, horizon: float,
 ) -> None:
     """Draw poles and trees, farthest first, so nearer ones cover them."""
+    import cv2
+
     height, width = image.shape[:2]
     objects = []  # (z, lateral metres, kind)
     first = world.pole_spacing - travelled % world.pole_spacing
@@ -280,6 +288,8 @@ def _draw_roadside(
 
 def _draw_weather(image: np.ndarray, world: World, rng: np.random.Generator, width: int, height: int) -> None:
     """Rain streaks or snowflakes in front of the scene, scaled to the frame size."""
+    import cv2
+
     area = width * height / (320 * 240)
     if world.weather == "rain":
         overlay = np.zeros_like(image)
