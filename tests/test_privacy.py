@@ -276,7 +276,7 @@ def test_federation_reports_each_silos_epsilon(synth4, tmp_path):
     sets = [f"topology.name={SQUARE}", f"data.root={synth4}", "data.input_size=32", "data.synth_frames=48",
             "data.synth_test_frames=32", "model.name=dronet", "train.rounds=4", "eval.every=2", "checkpoint.every=0",
             "links.mode=none", "train.dp.enabled=true", "train.dp.noise_multiplier=1.0", "train.dp.max_grad_norm=0.5",
-            f"output.dir={run_dir}"]
+            "output.tensorboard=true", f"output.dir={run_dir}"]
     proc = torchrun(4, "--config", str(REPO / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)])
     assert proc.returncode == 0, errors(proc)
     last = [read_jsonl(run_dir / "silos" / f"silo_{r:02d}.jsonl")[-1]["epsilon"] for r in range(4)]
@@ -286,3 +286,7 @@ def test_federation_reports_each_silos_epsilon(synth4, tmp_path):
     assert evals[0]["epsilon_max"] < evals[-1]["epsilon_max"]  # spent grows with the steps
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["epsilon_max"] == pytest.approx(max(last))
+    # output.tensorboard wired through the silos: an event file per silo and one for the federation
+    for folder in ["federation", *[f"silo_{r:02d}" for r in range(4)]]:
+        events = list((run_dir / "tensorboard" / folder).glob("events.out.tfevents.*"))
+        assert events and events[0].stat().st_size > 0, folder

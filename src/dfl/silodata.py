@@ -169,6 +169,10 @@ def preflight(cfg: config.Config, num_silos: int) -> None:
     lam = cfg.eval.silos
     if lam is not None and any(not 0 <= s < num_silos for s in lam):
         raise DflError(f"eval.silos lists {lam}; silos are 0..{num_silos - 1}")
+    if cfg.output.tensorboard:
+        from dfl import tensorboard
+
+        tensorboard.require()  # the optional package, before N processes find it missing
     if cfg.eval.evaluator >= num_silos:
         raise DflError(f"eval.evaluator is silo {cfg.eval.evaluator}; silos are 0..{num_silos - 1}")
     fmt = cfg.data.format
