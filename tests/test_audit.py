@@ -174,8 +174,8 @@ def expected_calls(rank: int) -> list[tuple]:
     return [("isend" if rank == 0 else "irecv", PAYLOAD_BYTES, peer, here),
             ("all_reduce", REDUCE_BYTES, None, here),
             ("barrier", 0, None, here),
-            ("irecv", mix, peer, "dfl.comm:Mixer._post_receives"),
-            ("isend", mix, peer, "dfl.comm:Mixer.mix_"),
+            ("irecv", mix, peer, "dfl.comm:Mixer._post"),
+            ("isend", mix, peer, "dfl.comm:Mixer._send_now"),
             ("all_reduce", (MIX_PARAMS + 1) * 4, None, "dfl.evaluate:federated_average"),
             ("all_reduce", 2 * 8, None, "dfl.evaluate:federated_average"),
             ("isend", BATCH_BYTES, peer, here),
@@ -215,7 +215,7 @@ def test_cli_prints_the_summary(comm_folder):
     proc = subprocess.run([sys.executable, "-m", "dfl.audit", str(comm_folder)], capture_output=True, text=True,
                           cwd=REPO, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert "silo_01" in proc.stdout and "dfl.comm:Mixer.mix_" in proc.stdout
+    assert "silo_01" in proc.stdout and "dfl.comm:Mixer._send_now" in proc.stdout
     proc = subprocess.run([sys.executable, "-m", "dfl.audit", str(comm_folder), "--json", "--under", str(comm_folder)],
                           capture_output=True, text=True, cwd=REPO, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -287,7 +287,7 @@ def test_summarise_records_by_direction_op_and_caller(tmp_path):
             {"op": "isend", "bytes": 100, "peer": 2, "caller": "dfl.comm:Mixer.mix_"},
             {"op": "send", "bytes": 10, "peer": 1, "caller": "x:f"},
             {"op": "send_object_list", "bytes": 5, "peer": 3, "caller": "x:f"},
-            {"op": "irecv", "bytes": 100, "peer": None, "caller": "dfl.comm:Mixer._post_receives"},
+            {"op": "irecv", "bytes": 100, "peer": None, "caller": "dfl.comm:Mixer._post"},
             {"op": "recv_object_list", "bytes": None, "peer": 1, "caller": "x:f"},
             {"op": "all_reduce", "bytes": 56, "peer": None, "caller": "dfl.evaluate:federated_average"},
             {"op": "broadcast", "bytes": 8, "peer": 0, "caller": "dfl.silo:Silo._resume"}]

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dfl import checkpoint, cli, export, overlay
+from dfl import checkpoint, cli, export, overlay_cli
 from dfl.data import throughput
 from dfl.errors import DflError, run_cli
 from dfl.models import build, save_model
@@ -96,12 +96,12 @@ TOPOLOGY_CASES = {
 def test_bad_topology(case, tmp_path, capsys):
     body, fragment = TOPOLOGY_CASES[case]
     path = write(tmp_path / "net.gml", body if case == "not GML" else f"graph [\n{body}\n]\n")
-    err = one_line_error(overlay.main, ["--topology", str(path)], capsys)
+    err = one_line_error(overlay_cli.main, ["--topology", str(path)], capsys)
     assert fragment in err and str(path) in err
 
 
 def test_negative_compute_time(capsys):
-    err = one_line_error(overlay.main, ["--compute-ms", "-1"], capsys)
+    err = one_line_error(overlay_cli.main, ["--compute-ms", "-1"], capsys)
     assert "compute_ms[0] must be >= 0" in err
 
 

@@ -44,7 +44,7 @@ def parsers(parser: argparse.ArgumentParser):
 
 
 def test_the_cli_modules_are_found():
-    assert {"dfl.cli", "dfl.silo", "dfl.sfl", "dfl.status", "dfl.overlay", "dfl.cll", "dfl.experiments", "dfl.export",
+    assert {"dfl.cli", "dfl.silo", "dfl.sfl", "dfl.status", "dfl.overlay_cli", "dfl.cll", "dfl.experiments", "dfl.export",
             "dfl.plot", "dfl.data.synth", "dfl.bench.scale", "dfl.simulate"} <= set(MODULES)
 
 

@@ -158,7 +158,7 @@ def pair_view(rank: int) -> OverlayView:
 
 
 def buffer_pointers(mixer: Mixer) -> list[int]:
-    return [mixer.message.buffer.data_ptr()] + [m.buffer.data_ptr() for box in mixer._inbox for m in box.values()]
+    return [mixer.message.buffer.data_ptr()] + [m.buffer.data_ptr() for pair in mixer._inbox.values() for m in pair]
 
 
 def allocation_worker(rank, world, out_dir):

@@ -49,6 +49,8 @@ def config_identity(cfg) -> dict:
     from dfl.config import to_dict
 
     sections = {k: v for k, v in to_dict(cfg).items() if k in HASHED_SECTIONS}
+    if cfg.comm.compression != "none":  # it changes what silos mix; the rest of comm may change on resume
+        sections["comm"] = {"compression": cfg.comm.compression}
     text = json.dumps(sections, sort_keys=True)
     return {"config_hash": hashlib.sha256(text.encode()).hexdigest()[:16], "config": text}
 

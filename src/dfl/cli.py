@@ -296,9 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, rest = parser.parse_known_args(argv)
     if args.cmd == "overlay":
-        from dfl import overlay
+        from dfl import overlay_cli
 
-        return overlay.main(rest)
+        return overlay_cli.main(rest)
     if args.cmd == "status":
         from dfl import status
 

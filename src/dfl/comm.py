@@ -27,13 +27,22 @@ import re
 import time
 from dataclasses import dataclass
 from datetime import timedelta
+from typing import TYPE_CHECKING
 
+import networkx as nx
 import torch
 import torch.distributed as dist
 
+from dfl import overlay
+from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
+from dfl.delay import DelayParams
 from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name
 from dfl.links import LinkLayer
 from dfl.mixing import OverlayView
+
+if TYPE_CHECKING:
+    from dfl.config import Config
+    from dfl.topology import Topology
 
 log = logging.getLogger(__name__)
 
@@ -179,41 +188,143 @@ class MixStats:
     rejected: int = 0  # messages not mixed in (a bad header field, bad checksum, non-finite)
 
 
+def build_overlay(cfg: Config, topo: Topology, payload_numel: int) -> nx.DiGraph:
+    """The run's overlay, as every silo and the one-process simulation build it: the delay model's M
+    is the message as it goes on the wire (``comm.compression``), Tc the configured one or 0."""
+    bits = 8 * wire_nbytes(payload_numel, cfg.comm.compression)
+    params = DelayParams(model_bits=bits, compute_ms=cfg.links.compute_ms or 0.0,
+                         local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
+                         access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
+    return overlay.build(cfg.topology.overlay, topo, params, t_max=cfg.topology.t_max)
+
+
+def next_due(every: int, round: int) -> int:
+    """The first round after ``round`` in which an edge used every ``every``-th round delivers."""
+    return (round // every + 1) * every
+
+
+def first_due(every: int, round: int) -> int:
+    """The first round from ``round`` on in which such an edge delivers."""
+    return -(-round // every) * every
+
+
 class Mixer:
     """DPASGD's averaging step for one silo: ``theta_i <- sum_j A[i][j] theta_j``.
 
     The whole payload is averaged: the parameters and, for gradient tracking,
     the tracker that follows them.
 
+    On a multigraph overlay (:mod:`dfl.multigraph`) an edge used every n-th round
+    (n > 1) is pipelined: the sender posts its freshly mixed parameters right after
+    a strong round of the edge, and the receiver mixes them n rounds later. With a
+    lossy ``compression`` (:mod:`dfl.compress`) messages carry encoded differences
+    against public copies, and a silo mixes its copies of its in-neighbours.
+
     Args:
-        view: This silo's overlay view (weights and neighbours).
+        view: This silo's overlay view (weights, neighbours, how often each edge is used).
         message: The flat buffer whose parameter part is the model.
         links: The link layer (delays and clocks).
         timeout_s: Deadline for any one neighbour's message, and the longest the link layer holds
             the messages of a round.
         max_bad_messages: Consecutive unusable messages from one peer before giving up.
+        rounds: Rounds of the whole run: no message is sent or awaited for a round beyond them.
+            None: only ``mix_(..., last=True)`` says so (enough where every edge is used every round).
+        compression: ``comm.compression``, one of :data:`dfl.compress.ENCODINGS`.
     """
 
     def __init__(self, view: OverlayView, message: FlatMessage, links: LinkLayer, *, timeout_s: float = 30.0,
-                 max_bad_messages: int = 3) -> None:
+                 max_bad_messages: int = 3, rounds: int | None = None, compression: str = "none") -> None:
         self.view = view
         self.message = message
         self.links = links
         self.timeout_s = timeout_s
         self.max_bad_messages = max_bad_messages
-        n = message.num_params
-        self._inbox = [{j: FlatMessage(n, copies=message.copies) for j in view.in_weights} for _ in range(2)]
-        self._pending: dict[int, dist.Work] = {}
-        self._pending_round: int | None = None
+        self.rounds = rounds
+        self.compression = compression
+        numel = message.payload.numel()
+        if compression == "none":
+            def make():
+                return FlatMessage(message.num_params, copies=message.copies)
+        else:
+            def make():
+                return WireMessage(numel, compression)
+        self._inbox = {j: (make(), make()) for j in view.in_weights}  # two per in-neighbour, alternating
+        self._slot = {j: 0 for j in view.in_weights}
+        self._pending: dict[int, tuple[int, FlatMessage | WireMessage, dist.Work]] = {}  # j: (due round, box, work)
         self._bad_streak = {j: 0 for j in view.in_weights}
+        # Out-neighbours served in the same rounds share one message: grouped by how often their edge is used.
+        self._groups: dict[int, list[int]] = {}
+        for o in view.out_neighbours:
+            self._groups.setdefault(view.every_out(o), []).append(o)
+        # What goes out: a lossy encoding has one wire message and one public copy per group; float32 sends the
+        # live buffer in-round, and a pipelined group (n > 1) needs its own copy, in flight for n rounds.
+        self._outbox: dict[int, FlatMessage | WireMessage] = {}
+        self._public: dict[int, PublicCopy] = {}
+        for every in self._groups:
+            if compression != "none":
+                self._outbox[every], self._public[every] = make(), PublicCopy(numel)
+            elif every > 1:
+                self._outbox[every] = make()
+        self._estimate = {j: PublicCopy(numel) for j in view.in_weights} if compression != "none" else {}
+        self._in_flight: list[tuple[int, dist.Work]] = []  # pipelined sends not yet waited on
+        self._resend: list[tuple[int, int]] = []  # (group, due round) of messages a checkpoint had in flight
         # The own weight as a float32 scalar tensor made once: mul_ by a Python float would convert it to a
         # fresh tensor every round; the product is the same (the float is rounded to float32 either way).
         self._own_weight = torch.zeros((), dtype=message.buffer.dtype)
 
-    def _post_receives(self, round: int) -> None:
-        box = self._inbox[round % 2]
-        self._pending = {j: dist.irecv(box[j].buffer, src=j) for j in sorted(box)}
-        self._pending_round = round
+    def _within(self, round: int) -> bool:
+        return self.rounds is None or round < self.rounds
+
+    def _post(self, j: int, due: int) -> None:
+        box = self._inbox[j][self._slot[j]]
+        self._slot[j] ^= 1
+        self._pending[j] = (due, box, dist.irecv(box.buffer, src=j))
+
+    def _ensure_posted(self, round: int) -> None:
+        """Post a receive on every in-edge that has none (the first round, or after ``last``), and resend
+        once what a checkpoint says was in flight."""
+        for j in sorted(self.view.in_weights):
+            if j not in self._pending:
+                due = first_due(self.view.every_in(j), round)
+                if self._within(due):
+                    self._post(j, due)
+        for every, due in self._resend:
+            self._in_flight += [(o, dist.isend(self._outbox[every].buffer, dst=o)) for o in self._groups[every]]
+        self._resend = []
+
+    def _seal(self, box: FlatMessage | WireMessage, round: int, virtual_s: float, wall_s: float) -> None:
+        box.seal(round=round, sender=self.view.rank, virtual_s=virtual_s, wall_s=wall_s)
+
+    def _send_now(self, round: int) -> dict[int, dist.Work]:
+        """This round's messages: every out-edge used every round, and every out-edge in round 0."""
+        virtual_s, wall_s = self.links.send_stamp()
+        sends: dict[int, dist.Work] = {}
+        for every, group in self._groups.items():
+            if every > 1 and round > 0:
+                continue
+            if self.compression == "none":
+                box = self.message
+            else:
+                box = self._outbox[every]
+                self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(round))
+            self._seal(box, round, virtual_s, wall_s)
+            sends.update({o: dist.isend(box.buffer, dst=o) for o in group})
+        return sends
+
+    def _send_ahead(self, round: int) -> None:
+        """After mixing in a strong round of a pipelined group: post the mixed parameters for its next strong round."""
+        for every, group in self._groups.items():
+            due = round + every
+            if every == 1 or round % every or not self._within(due):
+                continue
+            box = self._outbox[every]
+            if self.compression == "none":
+                box.payload.copy_(self.message.payload)
+            else:
+                self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(due))
+            virtual_s, wall_s = self.links.send_stamp()
+            self._seal(box, due, virtual_s, wall_s)
+            self._in_flight += [(o, dist.isend(box.buffer, dst=o)) for o in group]
 
     def mix_(self, round: int, *, last: bool = False) -> MixStats:
         """Send this silo's parameters, receive its in-neighbours', and average in place.
@@ -224,26 +335,29 @@ class Mixer:
         """
         stats = MixStats()
         view, msg = self.view, self.message
-        if self._pending_round != round:
-            self._post_receives(round)
-        virtual_s, wall_s = self.links.send_stamp()
-        msg.seal(round=round, sender=view.rank, virtual_s=virtual_s, wall_s=wall_s)
+        if len(self._pending) < len(view.in_weights) or self._resend:
+            self._ensure_posted(round)
         t0 = time.monotonic()
-        sends = {j: dist.isend(msg.buffer, dst=j) for j in view.out_neighbours}
+        sends = self._send_now(round)
         deadline = t0 + self.timeout_s
         me = view.name(view.rank)
-        for j, work in self._pending.items():
+        due = {j: (box, work) for j, (r, box, work) in self._pending.items() if r == round}
+        for j, (_, work) in due.items():
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no message from",
                      timeout_s=self.timeout_s)
-        for j, work in sends.items():
+        for j, work in [*sends.items(), *self._in_flight]:
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
                      timeout_s=self.timeout_s)
-        stats.bytes_sent = msg.nbytes * len(sends)
-        stats.bytes_received = msg.nbytes * len(self._pending)
+        stats.bytes_sent = sum(self._outbox.get(view.every_out(o), msg).nbytes for o in sends) \
+            + sum(self._outbox[view.every_out(o)].nbytes for o, _ in self._in_flight)
+        self._in_flight = []
+        stats.bytes_received = sum(box.nbytes for box, _ in due.values())
 
-        box = self._inbox[round % 2]
-        if not last:
-            self._post_receives(round + 1)  # into the other buffer set
+        for j in due:  # into the other buffer of the pair
+            following = next_due(view.every_in(j), round)
+            del self._pending[j]
+            if not last and self._within(following):
+                self._post(j, following)
 
         accepted: dict[int, float] = {}
         stamps: dict[int, tuple[float, float]] = {}
@@ -251,11 +365,16 @@ class Mixer:
         # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
         wall_now = time.monotonic() if self.links.emulate else None
         for j, weight in view.in_weights.items():
-            problem, head = check_message(box[j], j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
+            if j not in due:
+                continue
+            box = due[j][0]
+            problem, head = check_message(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
             if problem is None:
                 self._bad_streak[j] = 0
                 accepted[j] = weight
                 stamps[j] = (head["virtual_s"], head["wall_s"])
+                if self.compression != "none":
+                    self._estimate[j].receive_(box, keyframe=is_keyframe(round))
                 continue
             stats.rejected += 1
             self._bad_streak[j] += 1
@@ -268,13 +387,38 @@ class Mixer:
         stats.link_s = self.links.deliver(stamps, max_hold_s=self.timeout_s)
         stats.wait_s = time.monotonic() - t0
 
-        # A rejected neighbour's weight stays with this silo, so rows still sum to 1.
+        # A neighbour not mixed in (a weak edge this round, a rejected message) leaves its weight with this silo,
+        # so rows still sum to 1. The arithmetic and its order are dfl.simulate's (own weight first, then
+        # in-neighbours in in_weights order), so processes and the one-process simulation agree bit for bit.
         own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
-        # The arithmetic and its order are dfl.simulate.mix_'s (own weight first, then in-neighbours in
-        # in_weights order), so processes and the one-process simulation agree bit for bit. All in place.
         with torch.no_grad():
             self._own_weight.fill_(own)
             msg.payload.mul_(self._own_weight)
             for j, weight in accepted.items():
-                msg.payload.add_(box[j].payload, alpha=weight)
+                value = self._estimate[j].value if self.compression != "none" else due[j][0].payload
+                msg.payload.add_(value, alpha=weight)
+        self._send_ahead(round)
         return stats
+
+    # ------------------------------------------------------------ checkpoints
+
+    def state_dict(self) -> dict:
+        """What a resumed silo needs besides its parameters: public copies, and the pipelined messages in flight."""
+        return {
+            "public": {every: c.state_dict() for every, c in self._public.items()},
+            "estimate": {j: c.state_dict() for j, c in self._estimate.items()},
+            "outbox": {every: box.buffer.clone() for every, box in self._outbox.items() if every > 1},
+        }
+
+    def load_state_dict(self, state: dict, round: int) -> None:
+        """Restore :meth:`state_dict` taken after ``round - 1``; the in-flight messages are resent at the first mix_."""
+        for every, value in state["public"].items():
+            self._public[every].load_state_dict(value)
+        for j, value in state["estimate"].items():
+            self._estimate[j].load_state_dict(value)
+        self._resend = []
+        for every, buffer in state["outbox"].items():
+            self._outbox[every].buffer.copy_(buffer)
+            due = first_due(every, round)
+            if due > 0 and self._within(due):  # sent after the checkpoint's round, not yet delivered
+                self._resend.append((every, due))

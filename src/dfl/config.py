@@ -41,10 +41,13 @@ class TopologyConfig:
     """Which silos exist and how they are wired."""
 
     name: str = "gaia"  # built-in name or path to a .gml file
-    overlay: str = "ring"  # ring | mst | mbst | star | complete
+    overlay: str = "ring"  # ring | mst | mbst | star | complete | multigraph
+    t_max: int = 5  # multigraph: the most rounds between two uses of an edge (n(i,j) <= t_max)
 
     def __post_init__(self) -> None:
-        _choice("topology.overlay", self.overlay, ("ring", "mst", "mbst", "star", "complete"))
+        _choice("topology.overlay", self.overlay, ("ring", "mst", "mbst", "star", "complete", "multigraph"))
+        if self.t_max < 1:
+            raise DflError(f"topology.t_max must be an integer >= 1, got {self.t_max!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -230,10 +233,12 @@ class CheckpointConfig:
 class CommConfig:
     timeout_s: float = 30.0  # a neighbour silent this long fails the round
     max_bad_messages: int = 3  # consecutive unusable messages from one peer before the run aborts
+    compression: str = "none"  # none (float32) | bf16 | fp16 | int8: what goes on the wire (dfl.compress)
 
     def __post_init__(self) -> None:
         _positive("comm.timeout_s", self.timeout_s)
         _positive("comm.max_bad_messages", self.max_bad_messages)
+        _choice("comm.compression", self.compression, ("none", "bf16", "fp16", "int8"))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -83,7 +83,67 @@ def message_numel(num_params: int, copies: int = 1) -> int:
     return payload + (payload % 2) + 2 * HEADER_LEN
 
 
-class FlatMessage:
+class Sealed:
+    """A message buffer's header and payload checks, shared by every wire form.
+
+    Subclasses set ``_finite_view`` (the floating-point part of the payload, for the
+    finiteness test), ``_payload_bytes`` (the bytes the checksum covers) and ``_header_np``
+    (the float64 header, :data:`HEADER_FIELDS`), all views made once so no round allocates.
+    """
+
+    _finite_view: torch.Tensor
+    _payload_bytes: memoryview
+    _header_np: np.ndarray
+
+    def _init_checks(self, checksum: str | None) -> None:
+        self.checksum_name = DEFAULT_CHECKSUM if checksum is None else checksum
+        self._sum = torch.zeros((), dtype=torch.float32)
+        self._sum_np = self._sum.numpy()
+
+    @property
+    def checksum_name(self) -> str:
+        """The algorithm :meth:`seal` uses."""
+        return self._checksum_name
+
+    @checksum_name.setter
+    def checksum_name(self, name: str) -> None:
+        if IMPLEMENTATIONS.get(name) is None:
+            why = "unknown" if name not in CHECKSUMS else f"needs {CHECKSUM_PACKAGES[name]}"
+            raise ValueError(f"checksum {name!r}: {why}; this install computes {', '.join(available_checksums())}")
+        self._checksum_name = name
+
+    def checksum(self, name: str | None = None) -> int:
+        """The header's checksum field for the payload as it is now: ``kind * 2**32 + value``.
+
+        Args:
+            name: The algorithm (one this install computes); None for this message's own.
+        """
+        name = self._checksum_name if name is None else name
+        return CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
+
+    def all_finite(self) -> bool:
+        """Whether every payload value is finite, without allocating.
+
+        A float sum is finite only if every term is (a NaN or an infinity makes it NaN or
+        infinite), so one vectorised pass answers for the usual message; a sum that is not
+        finite (a bad value, or finite values overflowing float32) gets the exact elementwise test.
+        """
+        torch.sum(self._finite_view, dim=0, out=self._sum)
+        if math.isfinite(float(self._sum_np)):
+            return True
+        return bool(torch.isfinite(self._finite_view).all())
+
+    def seal(self, *, round: int, sender: int, virtual_s: float, wall_s: float) -> None:
+        """Write the header for the payload as it is now."""
+        head = self._header_np  # written in place, field by field in HEADER_FIELDS order: no temporary tensor
+        head[0], head[1], head[2], head[3] = round, sender, virtual_s, wall_s
+        head[4] = self.checksum()
+
+    def read_header(self) -> dict[str, float]:
+        return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
+
+
+class FlatMessage(Sealed):
     """A float32 message buffer: payload (parameters, then any tracker) and a float64 header.
 
     Args:
@@ -109,60 +169,17 @@ class FlatMessage:
         self.params = self.buffer[:num_params]
         self.tracker = self.buffer[num_params:size] if copies == 2 else None
         self.header = self.buffer[size + size % 2 :].view(torch.float64)
-        self.checksum_name = DEFAULT_CHECKSUM if checksum is None else checksum
         # Views made once: the checksum reads the payload's bytes and the header is read and written in
         # place, so no round allocates (the buffer's memory never moves, parameters are views into it).
         self._payload_np = self.payload.numpy()
         self._payload_bytes = self._payload_np.data
         self._header_np = self.header.numpy()
-        self._sum = torch.zeros((), dtype=torch.float32)
-        self._sum_np = self._sum.numpy()
-
-    @property
-    def checksum_name(self) -> str:
-        """The algorithm :meth:`seal` uses."""
-        return self._checksum_name
-
-    @checksum_name.setter
-    def checksum_name(self, name: str) -> None:
-        if IMPLEMENTATIONS.get(name) is None:
-            why = "unknown" if name not in CHECKSUMS else f"needs {CHECKSUM_PACKAGES[name]}"
-            raise ValueError(f"checksum {name!r}: {why}; this install computes {', '.join(available_checksums())}")
-        self._checksum_name = name
+        self._finite_view = self.payload
+        self._init_checks(checksum)
 
     @property
     def nbytes(self) -> int:
         return self.buffer.numel() * 4
-
-    def checksum(self, name: str | None = None) -> int:
-        """The header's checksum field for the payload as it is now: ``kind * 2**32 + value``.
-
-        Args:
-            name: The algorithm (one this install computes); None for this message's own.
-        """
-        name = self._checksum_name if name is None else name
-        return CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
-
-    def all_finite(self) -> bool:
-        """Whether every payload value is finite, without allocating.
-
-        A float sum is finite only if every term is (a NaN or an infinity makes it NaN or
-        infinite), so one vectorised pass answers for the usual message; a sum that is not
-        finite (a bad value, or finite values overflowing float32) gets the exact elementwise test.
-        """
-        torch.sum(self.payload, dim=0, out=self._sum)
-        if math.isfinite(float(self._sum_np)):
-            return True
-        return bool(np.isfinite(self._payload_np).all())
-
-    def seal(self, *, round: int, sender: int, virtual_s: float, wall_s: float) -> None:
-        """Write the header for the payload as it is now."""
-        head = self._header_np  # written in place, field by field in HEADER_FIELDS order: no temporary tensor
-        head[0], head[1], head[2], head[3] = round, sender, virtual_s, wall_s
-        head[4] = self.checksum()
-
-    def read_header(self) -> dict[str, float]:
-        return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
 
 
 def shared_parameters(model: nn.Module) -> list[nn.Parameter]:

@@ -6,7 +6,9 @@ overlay edge ``j -> i`` (j is an in-neighbour of i) or ``j == i``. With the
 silos' parameters as the rows of ``X``, one averaging step is ``X <- A @ X``;
 rows of ``A`` sum to 1.
 
-* ``ring``: half self, half predecessor.
+* ``ring`` and ``multigraph`` (a ring whose edges are used every n-th round):
+  half self, half predecessor; in a multigraph round where the in-edge is
+  weak, the predecessor's half stays with the silo.
 * symmetric overlays (``mst``, ``mbst``, ``star``, ``complete``):
   Metropolis-Hastings, ``A[i, j] = 1 / (1 + max(deg i, deg j))``, which is
   symmetric and so doubly stochastic; on the complete graph it is ``1/N``.
@@ -15,7 +17,7 @@ rows of ``A`` sum to 1.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
@@ -31,7 +33,7 @@ def consensus_matrix(overlay: nx.DiGraph) -> np.ndarray:
     """The consensus matrix of an overlay (see the module docstring)."""
     n = overlay.number_of_nodes()
     a = np.zeros((n, n))
-    if overlay.graph.get("design") == "ring":
+    if overlay.graph.get("design") in ("ring", "multigraph"):
         for j, i in overlay.edges:
             a[i, j] = 0.5
         np.fill_diagonal(a, 0.5)
@@ -83,6 +85,9 @@ class OverlayView:
         out_neighbours: The silos that receive this silo's parameters.
         transit_ms: ``{j: d_o(j, rank) - s*Tc(j)}``, the latency plus transfer
             time of j's message, the part the link layer must add.
+        in_every: ``{j: n}`` for in-edges used only every n-th round (the multigraph,
+            :mod:`dfl.multigraph`); an edge not listed is used every round.
+        out_every: The same for out-edges.
     """
 
     rank: int
@@ -91,6 +96,8 @@ class OverlayView:
     in_weights: dict[int, float]
     out_neighbours: tuple[int, ...]
     transit_ms: dict[int, float]
+    in_every: dict[int, int] = field(default_factory=dict)
+    out_every: dict[int, int] = field(default_factory=dict)
 
     @classmethod
     def for_rank(cls, overlay: nx.DiGraph, a: np.ndarray, rank: int) -> OverlayView:
@@ -102,7 +109,15 @@ class OverlayView:
             in_weights={j: float(a[rank, j]) for j in preds},
             out_neighbours=tuple(sorted(overlay.successors(rank))),
             transit_ms={j: overlay.edges[j, rank]["delay"] - overlay.nodes[j]["compute_ms"] for j in preds},
+            in_every={j: n for j in preds if (n := overlay.edges[j, rank].get("multiplicity", 1)) > 1},
+            out_every={o: n for o in overlay.successors(rank) if (n := overlay.edges[rank, o].get("multiplicity", 1)) > 1},
         )
+
+    def every_in(self, j: int) -> int:
+        return self.in_every.get(j, 1)
+
+    def every_out(self, o: int) -> int:
+        return self.out_every.get(o, 1)
 
     def name(self, silo: int) -> str:
         return f"silo {silo} ({self.labels[silo]})"

@@ -13,26 +13,27 @@ The cycle time of a synchronous overlay is its maximum cycle mean (the max-plus
 eigenvalue), computed exactly by Karp's algorithm; for ``star`` a round is the
 server's download, a client's compute and its upload.
 
-Print the table of every design::
+The multigraph (:mod:`dfl.multigraph`) is the ring with per-edge multiplicities;
+its round time changes with its state, so its figure is a mean over rounds.
+
+This module is the graph side's core and imports nothing above it (no torch,
+no models, no plotting). The table of every design is :mod:`dfl.overlay_cli`::
 
     python -m dfl.overlay --topology gaia [--model-bits M] [--compute-ms Tc] [--json] [--save DIR]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import networkx as nx
 import numpy as np
 
 from dfl import delay as dm
-from dfl.errors import DflError, run_cli
-from dfl.topology import Topology, load
+from dfl.errors import DflError
+from dfl.topology import Topology
 
 DRONET_PARAMETERS = 314_657
 DEFAULT_MODEL_BITS = DRONET_PARAMETERS * 32
@@ -234,22 +235,30 @@ def complete(topo: Topology, params: dm.DelayParams) -> nx.DiGraph:
     return _digraph("complete", topo, params, [(i, j) for i in range(n) for j in range(n) if i != j])
 
 
-DESIGNS: dict[str, Callable[[Topology, dm.DelayParams], nx.DiGraph]] = {
+def multigraph(topo: Topology, params: dm.DelayParams, t_max: int | None = None) -> nx.DiGraph:
+    """The ring whose slow edges exchange every n-th round (:mod:`dfl.multigraph`)."""
+    from dfl import multigraph as mg
+
+    return mg.build(topo, params, mg.DEFAULT_T_MAX if t_max is None else t_max)
+
+
+DESIGNS: dict[str, Callable[..., nx.DiGraph]] = {
     "ring": ring,
     "mst": mst,
     "mbst": mbst,
     "star": star,
     "complete": complete,
+    "multigraph": multigraph,
 }
 
 
-def build(design: str, topo: Topology, params: dm.DelayParams) -> nx.DiGraph:
-    """Build the named overlay design."""
+def build(design: str, topo: Topology, params: dm.DelayParams, *, t_max: int | None = None) -> nx.DiGraph:
+    """Build the named overlay design (``t_max``: the multigraph's multiplicity cap, default 5)."""
     try:
         builder = DESIGNS[design]
     except KeyError:
         raise DflError(f"unknown overlay design '{design}'; choose from {', '.join(DESIGNS)}") from None
-    return builder(topo, params)
+    return builder(topo, params, t_max) if design == "multigraph" else builder(topo, params)
 
 
 # ----------------------------------------------------------------------- cycle time
@@ -322,14 +331,16 @@ def cycle_time(overlay: nx.DiGraph) -> CycleTime:
 
 
 def diameter(overlay: nx.DiGraph) -> int:
-    """The most overlay hops between two silos, following edge directions.
+    """How many rounds one silo can run ahead of another: the longest shortest path between two silos,
+    following edge directions, an edge counting its multiplicity (1, or a multigraph's n).
 
-    A DPASGD round needs every in-neighbour's message of that round, so no
-    silo can run more rounds ahead of another than this (checkpoint retention
-    relies on it).
+    A DPASGD round needs every in-neighbour's message of that round (on a multigraph, of the round n
+    earlier for an edge used every n-th round), so no silo can run more rounds ahead of another than
+    this (checkpoint retention relies on it).
     """
     check_strongly_connected(overlay)
-    return max(max(lengths.values()) for _, lengths in nx.shortest_path_length(overlay))
+    lengths = nx.shortest_path_length(overlay, weight=lambda u, v, data: data.get("multiplicity", 1))
+    return int(max(max(row.values()) for _, row in lengths))
 
 
 def star_round_ms(overlay: nx.DiGraph) -> float:
@@ -344,120 +355,26 @@ def star_round_ms(overlay: nx.DiGraph) -> float:
     return max(overlay.edges[c, l]["delay"] - own + overlay.edges[l, c]["delay"] for l in overlay.successors(c))
 
 
-def round_ms(overlay: nx.DiGraph) -> float:
-    """Time per communication round: the star formula for ``star``, else the cycle time."""
-    if overlay.graph.get("design") == "star":
-        return star_round_ms(overlay)
+def dpasgd_round_ms(overlay: nx.DiGraph) -> float:
+    """Time per DPASGD round: Karp's cycle time, or for the multigraph (whose round time
+    changes with its state) the mean over :data:`dfl.multigraph.DEFAULT_ROUNDS` rounds."""
+    if overlay.graph.get("design") == "multigraph":
+        from dfl import multigraph as mg
+
+        check_strongly_connected(overlay)
+        return mg.mean_round_ms(overlay)
     return cycle_time(overlay).ms
 
 
-# ------------------------------------------------------------------------------ CLI
+def round_ms(overlay: nx.DiGraph) -> float:
+    """Time per communication round: the star formula for ``star`` (a server round), else DPASGD's."""
+    if overlay.graph.get("design") == "star":
+        return star_round_ms(overlay)
+    return dpasgd_round_ms(overlay)
 
 
-def table(topo: Topology, params: dm.DelayParams) -> list[dict]:
-    """One row per design: edges, max degrees, round time and speed-up over star."""
-    overlays = {name: build(name, topo, params) for name in DESIGNS}
-    star_ms = round_ms(overlays["star"])
-    rows = []
-    for name, g in overlays.items():
-        t = round_ms(g)
-        rows.append({
-            "design": name,
-            "edges": g.number_of_edges(),
-            "max_in_degree": max(d for _, d in g.in_degree),
-            "max_out_degree": max(d for _, d in g.out_degree),
-            "cycle_time_ms": t,
-            "speedup_vs_star": star_ms / t,
-        })
-    return rows
+if __name__ == "__main__":  # python -m dfl.overlay: the table lives in its own module, above the graph side
+    from dfl.errors import run_cli
+    from dfl.overlay_cli import main
 
-
-def format_table(topo: Topology, params: dm.DelayParams, rows: list[dict]) -> str:
-    tc = params.compute_ms if not isinstance(params.compute_ms, tuple) else "per-silo"
-    lines = [
-        f"{topo.name} ({topo.num_silos} silos): M = {params.model_bits:,.0f} bits, Tc = {tc} ms, "
-        f"s = {params.local_steps}, access {params.access_up_gbps:g} Gbit/s, core {params.core_gbps:g} Gbit/s",
-        "",
-        "| design | edges | max in/out degree | cycle time (ms) | speed-up vs star |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for r in rows:
-        lines.append(f"| {r['design']} | {r['edges']} | {r['max_in_degree']}/{r['max_out_degree']} | "
-                     f"{r['cycle_time_ms']:.1f} | {r['speedup_vs_star']:.2f} |")
-    return "\n".join(lines)
-
-
-def save(overlays: dict[str, nx.DiGraph], topo: Topology, out: Path) -> list[Path]:
-    """Write each overlay as GML and, with matplotlib installed, a PNG drawing."""
-    from dfl.topology import write_gml
-
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, g in overlays.items():
-        path = out / f"{topo.name}-{name}.gml"
-        write_gml(g, path)
-        written.append(path)
-    try:
-        from dfl.plot import draw_overlay
-    except ImportError:  # matplotlib is an optional extra
-        return written
-    for name, g in overlays.items():
-        path = out / f"{topo.name}-{name}.png"
-        draw_overlay(topo, g, path)
-        written.append(path)
-    return written
-
-
-def message_bits(model: str, input_size: int, channels: int = 1) -> float:
-    """Bits of one DPASGD message for ``model``: its flat float32 parameters plus header."""
-    from dfl.flat import message_numel
-    from dfl.models import build, count_parameters
-
-    return float(message_numel(count_parameters(build(model, (channels, input_size, input_size)))) * 32)
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m dfl.overlay", description="Compare overlay designs on a topology.",
-        epilog="examples:\n"
-               "  python -m dfl.overlay --topology gaia --model fadnet\n"
-               "  python -m dfl.overlay --topology nws --model-bits 44961717 --compute-ms 25.4\n"
-               "  python -m dfl.overlay --topology gaia --model fadnet --json --save runs/overlays-gaia",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--topology", default="gaia",
-                        help="built-in name (gaia, nws, geant, exodus, ebone) or a .gml path (default %(default)s)")
-    parser.add_argument("--model-bits", type=float, default=DEFAULT_MODEL_BITS,
-                        help=f"message size M in bits (default: DroNet's {DRONET_PARAMETERS:,} float32 parameters)")
-    parser.add_argument("--model", choices=("dronet", "fadnet"),
-                        help="take M from this model's real message (parameters plus header) instead")
-    parser.add_argument("--input-size", type=int, default=200,
-                        help="input size in pixels (SIZE x SIZE, one channel) for --model (default %(default)s)")
-    parser.add_argument("--compute-ms", type=float, default=4.9,
-                        help="Tc, compute time per local step in ms (default %(default)s)")
-    parser.add_argument("--local-steps", type=int, default=1,
-                        help="s, local steps per round (default %(default)s)")
-    parser.add_argument("--access-gbps", type=float, default=10.0,
-                        help="access-link capacity in Gbit/s, up and down (default %(default)s)")
-    parser.add_argument("--core-gbps", type=float, default=1.0,
-                        help="core-path capacity in Gbit/s before sharing by hops (default %(default)s)")
-    parser.add_argument("--json", action="store_true", help="print the rows as JSON instead of the table")
-    parser.add_argument("--save", type=Path,
-                        help="write each overlay to this folder as TOPOLOGY-DESIGN.gml, and .png with matplotlib")
-    args = parser.parse_args(argv)
-    if args.model:
-        args.model_bits = message_bits(args.model, args.input_size)
-    params = dm.DelayParams(model_bits=args.model_bits, compute_ms=args.compute_ms, local_steps=args.local_steps,
-                            access_up_gbps=args.access_gbps, access_dn_gbps=args.access_gbps,
-                            core_gbps=args.core_gbps)
-    topo = load(args.topology)
-    rows = table(topo, params)
-    print(json.dumps(rows, indent=2) if args.json else format_table(topo, params, rows))
-    if args.save:
-        overlays = {name: build(name, topo, params) for name in DESIGNS}
-        for path in save(overlays, topo, args.save):
-            print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
     run_cli(main)

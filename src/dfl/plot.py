@@ -90,6 +90,7 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
     import yaml
 
     from dfl import delay, overlay, topology
+    from dfl.models import message_bits
 
     run_dir = Path(run_dir)
     out = Path(out) if out else run_dir / "plots"
@@ -141,11 +142,12 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
         cfg = yaml.safe_load(cfg_path.read_text())
         topo = topology.load(cfg["topology"]["name"])
         links = cfg["links"]
-        bits = overlay.message_bits(cfg["model"]["name"], cfg["data"]["input_size"], cfg["data"]["channels"])
+        bits = message_bits(cfg["model"]["name"], cfg["data"]["input_size"], cfg["data"]["channels"],
+                            encoding=cfg.get("comm", {}).get("compression", "none"))
         params = delay.DelayParams(model_bits=bits, compute_ms=links["compute_ms"] or 0.0,
                                    local_steps=cfg["train"]["local_steps"], access_up_gbps=links["access_up_gbps"],
                                    access_dn_gbps=links["access_dn_gbps"], core_gbps=links["core_gbps"])
-        g = overlay.build(cfg["topology"]["overlay"], topo, params)  # as the silos built it
+        g = overlay.build(cfg["topology"]["overlay"], topo, params, t_max=cfg["topology"].get("t_max"))  # as the silos did
         written.append(draw_overlay(topo, g, out / "overlay.png"))
     return written
 

@@ -109,8 +109,7 @@ import torch
 import torch.distributed as dist
 
 from dfl import audit, checkpoint, config, mixing, overlay, rundir, tensorboard, topology
-from dfl.comm import Mixer, PeerFailure, gloo_reason
-from dfl.delay import DelayParams
+from dfl.comm import Mixer, PeerFailure, build_overlay, gloo_reason
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
 from dfl import metrics
@@ -184,12 +183,10 @@ class Silo:
         self.input_shape = input_shape
         self.message = flatten_into(self.model, copies=2 if cfg.train.algorithm == "gt" else 1)
 
-        params = DelayParams(model_bits=self.message.nbytes * 8, compute_ms=cfg.links.compute_ms or 0.0,
-                             local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
-                             access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
-        self.overlay = overlay.build(cfg.topology.overlay, topo, params)
-        # DPASGD follows the max-plus recursion on every design (the star too): Karp's cycle time
-        self.cycle_ms = overlay.cycle_time(self.overlay).ms
+        self.overlay = build_overlay(cfg, topo, self.message.payload.numel())
+        # DPASGD follows the max-plus recursion on every design (the star too): Karp's cycle time, or the
+        # multigraph's mean round time
+        self.cycle_ms = overlay.dpasgd_round_ms(self.overlay)
         self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
         self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
                          "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,
@@ -236,7 +233,8 @@ class Silo:
                                                 message=self.message)
         self.links = LinkLayer(self.view, emulate=cfg.links.mode == "emulate", compute_ms=cfg.links.compute_ms)
         self.mixer = Mixer(self.view, self.message, self.links, timeout_s=cfg.comm.timeout_s,
-                           max_bad_messages=cfg.comm.max_bad_messages)
+                           max_bad_messages=cfg.comm.max_bad_messages, rounds=cfg.train.rounds,
+                           compression=cfg.comm.compression)
         self.start_round = 0
         if resume:
             self._resume()
@@ -282,6 +280,7 @@ class Silo:
         with torch.no_grad():
             self.message.payload.copy_(state["params"])  # parameters, and the tracker with gt
         self.trainer.load_state_dict(state["trainer"])
+        self.mixer.load_state_dict(state["mixer"], r + 1)
         self.links.virtual_s = float(state["virtual_s"])
         self.links.paused_s -= float(state["wall_s"])  # the wall clock continues where it stopped
         self.start_round = r + 1
@@ -306,6 +305,7 @@ class Silo:
                      row["wall_s"], row["emulated_s"], res.loss)
         if cfg.checkpoint.every and ((res.round + 1) % cfg.checkpoint.every == 0 or last):
             state = {"params": self.message.payload.clone(), "trainer": self.trainer.state_dict(),
+                     "mixer": self.mixer.state_dict(),
                      "virtual_s": self.links.virtual_s, "wall_s": self.links.wall_s()}
             checkpoint.save(self.run_dir, self.rank, res.round, self.identity, state, keep=cfg.checkpoint.keep,
                             reached_by_all=res.round - self.max_skew - 1)

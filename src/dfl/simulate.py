@@ -28,7 +28,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dfl import config, mixing, overlay, topology
+from dfl import config, mixing, multigraph, overlay, topology
+from dfl.comm import build_overlay
+from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
 from dfl.data import Frames
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
@@ -67,15 +69,19 @@ class Federation:
                 model, train_parts[rank], cfg.train, seed=cfg.train.seed * 1_000 + rank,
                 total_steps=cfg.train.rounds * cfg.train.local_steps, message=msg))
         self.frames = train_parts
-        params = DelayParams(model_bits=self.messages[0].nbytes * 8, compute_ms=0.0,
+        numel = self.messages[0].payload.numel()
+        params = DelayParams(model_bits=8 * wire_nbytes(numel, cfg.comm.compression), compute_ms=0.0,
                              local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
                              access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
         self.topo, self.delay_params = topo, params
-        self.overlay = overlay.build(cfg.topology.overlay, topo, params)
+        self.overlay = build_overlay(cfg, topo, numel)
         a = mixing.consensus_matrix(self.overlay)
         self.views = [mixing.OverlayView.for_rank(self.overlay, a, rank) for rank in range(n)]
+        plain = cfg.comm.compression == "none" and not any(v.in_every for v in self.views)
+        self.exchange = None if plain else Exchange(self.views, self.messages, cfg.train.rounds, cfg.comm.compression)
         self.cpu_s = 0.0
         self.steps = 0
+        self.rounds_done = 0
 
     def round(self) -> float:
         """One round on every silo; returns the mean training loss."""
@@ -87,7 +93,11 @@ class Federation:
             losses += [trainer.step() for _ in range(s)]
         self.cpu_s += time.process_time() - t0
         self.steps += s * len(self.trainers)
-        mix_(self.views, self.messages)
+        if self.exchange is None:
+            mix_(self.views, self.messages)
+        else:
+            self.exchange.mix_(self.rounds_done)
+        self.rounds_done += 1
         for trainer in self.trainers:
             trainer.end_round()
         return float(np.mean(losses))
@@ -97,6 +107,9 @@ class Federation:
         compute_ms = self.cfg.links.compute_ms
         if compute_ms is None:
             compute_ms = 1_000.0 * self.cpu_s / max(1, self.steps)
+        if self.cfg.topology.overlay == "multigraph":  # the silos' multigraph, with this compute
+            rounds = max(self.cfg.train.rounds, multigraph.DEFAULT_ROUNDS)
+            return multigraph.mean_round_ms(self.overlay, rounds, self.cfg.train.local_steps * compute_ms) / 1_000.0
         params = DelayParams(**{**self.delay_params.__dict__, "compute_ms": compute_ms})
         return overlay.cycle_time(overlay.build(self.cfg.topology.overlay, self.topo, params)).ms / 1_000.0
 
@@ -112,6 +125,65 @@ def mix_(views: list[mixing.OverlayView], messages: list[FlatMessage]) -> None:
         mixed.append(out)
     for msg, out in zip(messages, mixed):
         msg.payload.copy_(out)
+
+
+class Exchange:
+    """Every silo's :class:`dfl.comm.Mixer` in one process, where edges are pipelined (a multigraph) or
+    messages compressed: the same messages, public copies and arithmetic, in the same order.
+
+    Args:
+        views: Every silo's overlay view, in rank order.
+        messages: Every silo's flat message.
+        rounds: Rounds of the run (no pipelined message is sent for a round beyond them).
+        compression: ``comm.compression``.
+    """
+
+    def __init__(self, views: list[mixing.OverlayView], messages: list[FlatMessage], rounds: int,
+                 compression: str) -> None:
+        self.views, self.messages, self.rounds, self.compression = views, messages, rounds, compression
+        numel = messages[0].payload.numel()
+        self.groups = [sorted({view.every_out(o) for o in view.out_neighbours}) for view in views]
+        lossy = compression != "none"
+        # per (sender, group): the pipelined copy of float32 parameters, or the wire message and public copy
+        self.ahead = {(j, n): torch.zeros(numel) for j, g in enumerate(self.groups) for n in g if n > 1 and not lossy}
+        self.wire = {(j, n): WireMessage(numel, compression) for j, g in enumerate(self.groups) for n in g} \
+            if lossy else {}
+        self.public = {key: PublicCopy(numel) for key in self.wire}
+        self.estimate = {(i, j): PublicCopy(numel) for i, v in enumerate(views) for j in v.in_weights} \
+            if lossy else {}
+
+    @torch.no_grad()
+    def mix_(self, r: int) -> None:
+        lossy = self.compression != "none"
+        msgs = self.messages
+        if lossy:  # this round's messages: groups used every round, and every group in round 0
+            for (j, n), wire in self.wire.items():
+                if n == 1 or r == 0:
+                    self.public[(j, n)].send_(msgs[j].payload, wire, keyframe=is_keyframe(r))
+        mixed = []
+        for i, view in enumerate(self.views):
+            due = [j for j in view.in_weights if r % view.every_in(j) == 0]
+            own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in due)
+            out = msgs[i].payload.clone().mul_(torch.tensor(own, dtype=torch.float32))
+            for j in due:
+                n = view.every_in(j)
+                if lossy:
+                    self.estimate[(i, j)].receive_(self.wire[(j, n)], keyframe=is_keyframe(r))
+                    value = self.estimate[(i, j)].value
+                else:
+                    value = msgs[j].payload if n == 1 or r == 0 else self.ahead[(j, n)]
+                out.add_(value, alpha=view.in_weights[j])
+            mixed.append(out)
+        for msg, out in zip(msgs, mixed):
+            msg.payload.copy_(out)
+        for j, groups in enumerate(self.groups):  # pipelined groups post their freshly mixed parameters
+            for n in groups:
+                if n == 1 or r % n or r + n >= self.rounds:
+                    continue
+                if lossy:
+                    self.public[(j, n)].send_(msgs[j].payload, self.wire[(j, n)], keyframe=is_keyframe(r + n))
+                else:
+                    self.ahead[(j, n)].copy_(msgs[j].payload)
 
 
 def simulate(cfg: config.Config, out: Path | None = None) -> dict:

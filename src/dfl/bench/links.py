@@ -26,6 +26,7 @@ import numpy as np
 from dfl import delay, overlay, topology
 from dfl.bench.common import column, federation, report, silo_rows, synth_sets
 from dfl.errors import run_cli
+from dfl.models import message_bits
 
 
 def run_federation(topo_name: str, design: str, rounds: int, data_root: Path, run_dir: Path, input_size: int,
@@ -48,7 +49,7 @@ def analyse(run_dir: Path, topo_name: str, design: str, warmup: int, model: str,
     wall, emulated = column(rows, "wall_s"), column(rows, "emulated_s")
     compute_wall_ms = np.array([np.mean([x["compute_wall_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
     compute_cpu_ms = np.array([np.mean([x["compute_s"] for x in silo[warmup:]]) for silo in rows]) * 1e3
-    bits = overlay.message_bits(model, input_size)
+    bits = message_bits(model, input_size)
 
     def predicted(compute_ms: np.ndarray) -> float:
         params = delay.DelayParams(model_bits=bits, compute_ms=tuple(compute_ms.tolist()))

@@ -79,6 +79,14 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
 
 
+def message_bits(model: str, input_size: int, channels: int = 1, *, encoding: str = "none") -> float:
+    """Bits of one DPASGD message for ``model`` at ``input_size``: its parameters plus header, as
+    ``encoding`` (:data:`dfl.compress.ENCODINGS`) puts them on the wire."""
+    from dfl.compress import wire_nbytes
+
+    return 8.0 * wire_nbytes(count_parameters(build(model, (channels, input_size, input_size))), encoding)
+
+
 def parse_input_shape(text: str) -> tuple[int, int, int]:
     """Parse ``"C,H,W"`` (as given on command lines) into a shape tuple.
 
