@@ -267,3 +267,78 @@ def test_multigraph_with_every_edge_used_every_round_is_the_ring(tmp_path):
     ring = overlay.ring(topo, params)
     assert set(g.edges) == set(ring.edges)
     assert np.array_equal(mixing.consensus_matrix(g), mixing.consensus_matrix(ring))
+
+
+# ------------------------------------------------------------------------------ real federations
+
+OUTPOST = Path(__file__).parent / "data" / "outpost.gml"  # three close silos and a far one: slow ring edges
+FED_ROUNDS, TC = 12, 5.0
+
+
+def outpost_args(root, run_dir, *more):
+    from conftest import REPO as repo
+
+    sets = [f"topology.name={OUTPOST}", "topology.overlay=multigraph", "comm.compression=int8",
+            f"data.root={root}", "data.input_size=32", "data.synth_frames=48", "data.synth_test_frames=32",
+            "model.name=dronet", f"train.rounds={FED_ROUNDS}", "eval.every=6", "checkpoint.every=2",
+            "checkpoint.keep=8", "links.mode=emulate", f"links.compute_ms={TC}", "links.core_gbps=100",
+            "comm.timeout_s=10", f"output.dir={run_dir}", *more]
+    return ["--config", str(repo / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)]]
+
+
+def last_params(run_dir):
+    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{FED_ROUNDS - 1:06d}.pt",
+                                weights_only=True)["params"].numpy() for r in range(4)])
+
+
+@pytest.fixture(scope="module")
+def outpost_run(synth4, tmp_path_factory):
+    from conftest import errors, torchrun
+
+    run_dir = tmp_path_factory.mktemp("outpost") / "run"
+    proc = torchrun(4, *outpost_args(synth4, run_dir))
+    assert proc.returncode == 0, errors(proc)
+    return run_dir
+
+
+@pytest.mark.slow
+def test_federation_clock_follows_the_multigraph_prediction(outpost_run):
+    from dfl import config
+    from dfl.comm import build_overlay
+    from dfl.runlog import read_jsonl
+
+    cfg = config.load_config(outpost_run / "config.yaml")
+    numel = last_params(outpost_run).shape[1]
+    g = build_overlay(cfg, topology.load(OUTPOST), numel)
+    assert max(mg.multiplicities(g).values()) > 1  # the far silo's edges are pipelined
+    rows = [read_jsonl(outpost_run / "silos" / f"silo_{r:02d}.jsonl") for r in range(4)]
+    got = np.array([[x["emulated_s"] for x in silo] for silo in rows]).T * 1e3  # (rounds, silos) in ms
+    want = mg.clock(g, FED_ROUNDS, TC)
+    assert got == pytest.approx(want, rel=1e-6)  # the recursion itself, round by round
+    predicted = mg.mean_round_ms(g, FED_ROUNDS, TC)
+    assert got[-1].max() / FED_ROUNDS == pytest.approx(predicted, rel=0.01)
+    # int8 on the wire, and each edge only in its strong rounds
+    size = wire_nbytes(numel, "int8")
+    sent = sum(x["bytes_sent"] for silo in rows for x in silo)
+    uses = sum(1 + sum(1 for k in range(n, FED_ROUNDS, n)) for n in mg.multiplicities(g).values())
+    assert sent == uses * size
+    # the summary reports the multigraph's round time, and the losses stayed finite
+    import json
+
+    summary = json.loads((outpost_run / "summary.json").read_text())
+    assert summary["cycle_time_ms"] == pytest.approx(overlay.dpasgd_round_ms(g))
+    assert all(math.isfinite(x["loss"]) for silo in rows for x in silo)
+
+
+@pytest.mark.slow
+def test_killed_multigraph_run_resumes_to_the_same_parameters(synth4, outpost_run, tmp_path):
+    from conftest import errors, torchrun
+
+    run_dir = tmp_path / "run"
+    killed = torchrun(4, *outpost_args(synth4, run_dir), env={"DFL_FAULT": "kill:2:6"})
+    assert killed.returncode != 0
+    resumed = torchrun(4, "--resume", str(run_dir))
+    assert resumed.returncode == 0, errors(resumed)
+    assert "resuming" in resumed.stderr
+    # public copies and the pipelined messages in flight came back from the checkpoints
+    assert np.array_equal(last_params(run_dir), last_params(outpost_run))
