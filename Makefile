@@ -3,7 +3,7 @@ PY      := .venv/bin/python
 TORCH   := torch==2.13.0
 STAMP   := .venv/.installed
 
-.PHONY: setup test test-fast faults demo gaia nws sfl table table-real overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange clean
+.PHONY: setup test test-fast faults demo gaia nws sfl table table-real overlays bench bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange bench-overlays clean
 
 setup: $(STAMP)
 
@@ -58,9 +58,14 @@ overlays: setup
 	$(PY) -m dfl.overlay --topology gaia --model fadnet
 	$(PY) -m dfl.overlay --topology nws --model fadnet
 
-## benchmarks: about 30 minutes on 2 cores; writes bench/results.md
-bench: bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange
+## benchmarks: about 75 minutes on 2 cores; writes bench/results.md
+bench: bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange bench-overlays
 	$(PY) -m dfl.bench.report bench
+
+## time to accuracy: ring vs multigraph, float32 vs bf16 messages, on gaia and nws (about 45 minutes)
+bench-overlays: setup
+	$(PY) -m dfl.bench.overlays --topologies gaia,nws --rounds 200 --eval-every 10 --out bench/overlays
+	-cp bench/overlays/overlays.png docs/overlays.png
 
 bench-convergence: setup
 	$(PY) -m dfl.bench.convergence --rounds 120 --out bench/convergence

@@ -54,6 +54,8 @@ CONFIG_CASES = {
     "not YAML": ("train: [1, 2\n", "not valid YAML"),
     "unknown topology": ("topology:\n  name: atlantis\n", "unknown topology 'atlantis'"),
     "eval silo twice": ("eval:\n  silos: [1, 1]\n", "eval.silos lists silo 1 more than once"),
+    "t_max 0": ("topology:\n  overlay: multigraph\n  t_max: 0\n", "topology.t_max must be an integer >= 1"),
+    "unknown compression": ("comm:\n  compression: zstd\n", "comm.compression must be one of none, bf16"),
 }
 
 
@@ -65,6 +67,12 @@ def test_bad_config(case, tmp_path, capsys):
     assert fragment in err
     if "topology" not in fragment:
         assert str(path) in err
+
+
+def test_sfl_refuses_compressed_messages(capsys):
+    err = one_line_error(cli.main, ["sfl", str(REPO / "launch" / "gaia_sfl.yaml"), "--set", "comm.compression=bf16"],
+                         capsys)
+    assert "comm.compression bf16 applies to dfl run's peer-to-peer messages" in err
 
 
 def test_missing_config_file(tmp_path, capsys):

@@ -37,3 +37,29 @@ def test_report_quotes_the_result_files(tmp_path):
     assert "Ratio dfl / simulation: **1.25**" in text
     assert "| geant | 40 | 80.0 | 2.00 | 300 / 320 | 12.0 | 120 |" in text
     assert "## Runtime overhead" in text and "(not run)" in text  # comm.json is missing
+
+
+def test_overlay_bench_times_each_variant_to_the_rings_final_rmse(tmp_path):
+    from dfl.bench import overlays
+
+    def rows(*points):
+        return [{"round": 10 * (k + 1) - 1, "rmse": rmse, "emulated_s": t, "wall_s": 2 * t}
+                for k, (rmse, t) in enumerate(points)]
+
+    curves = {"gaia": {"ring": rows((0.22, 2.0), (0.20, 4.0)),
+                       "multigraph": rows((0.21, 1.0), (0.19, 2.0)),
+                       "ring+bf16": rows((0.23, 1.8), (0.21, 3.6))}}
+    traffic = {"gaia": {"ring": 40.0, "multigraph": 12.0, "ring+bf16": 20.0}}
+    s = overlays.summarise(curves, traffic)["gaia"]
+    assert s["target_rmse"] == 0.20
+    assert s["runs"]["ring"]["emulated_to_target_s"] == 4.0 and s["runs"]["ring"]["over_ring"] == 1.0
+    assert s["runs"]["multigraph"]["emulated_to_target_s"] == 2.0 and s["runs"]["multigraph"]["over_ring"] == 0.5
+    assert s["runs"]["ring+bf16"]["emulated_to_target_s"] is None  # never at or below 0.20
+    assert s["runs"]["multigraph"]["round_ms"] == 1e3 * 2.0 / 20
+    summary = overlays.summarise(curves, traffic)
+    (tmp_path / "overlays").mkdir()
+    (tmp_path / "overlays" / "overlays.json").write_text(json.dumps({"budget": "20 rounds", "summary": summary,
+                                                                     "curves": curves}))
+    text = build_report(tmp_path)
+    assert "| multigraph | 0.1900 | 2.0 | 0.50x | 100.0 | 12 |" in text
+    assert "| ring+bf16 | 0.2100 | not reached |  | 180.0 | 20 |" in text

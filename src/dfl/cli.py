@@ -204,6 +204,10 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     from dfl.silodata import preflight
 
     num_silos = topology.load(cfg.topology.name).num_silos
+    if module == "dfl.sfl":
+        from dfl.sfl import refuse_dfl_only
+
+        refuse_dfl_only(cfg)
     preflight(cfg, num_silos)
     run_dir = Path(cfg.output.dir)
     if (pid := rundir.holder(run_dir)) is not None:

@@ -80,6 +80,7 @@ class Federation:
         if cfg.data.partition == "local":
             raise DflError("dfl sfl does not take data.partition local yet (its server would need a share of the "
                            "silos' data); use dfl run, or one data folder with by_sequence")
+        refuse_dfl_only(cfg)
         self.topo, self.num_silos = topo, topo.num_silos
         self.run_dir = Path(cfg.output.dir)
         self.input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
@@ -265,6 +266,13 @@ class Federation:
             constant = metrics.rmse(self.test.angles, np.full(len(self.test), self.train_mean))
             write_summary(self.run_dir, self.last_eval, constant, cycle_ms=self.round_ms,
                           num_silos=self.num_silos, cfg=cfg, num_parameters=count_parameters(self.model))
+
+
+def refuse_dfl_only(cfg) -> None:
+    """SFL has a star of float32 messages: refuse the peer-to-peer settings instead of ignoring them."""
+    if cfg.comm.compression != "none":
+        raise DflError(f"comm.compression {cfg.comm.compression} applies to dfl run's peer-to-peer messages; "
+                       "dfl sfl sends float32 (set comm.compression: none)")
 
 
 def main(argv: list[str] | None = None) -> int:

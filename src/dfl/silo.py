@@ -280,7 +280,8 @@ class Silo:
         with torch.no_grad():
             self.message.payload.copy_(state["params"])  # parameters, and the tracker with gt
         self.trainer.load_state_dict(state["trainer"])
-        self.mixer.load_state_dict(state["mixer"], r + 1)
+        # (a checkpoint of an older dfl has no mixer state: it had nothing in flight and no public copies)
+        self.mixer.load_state_dict(state.get("mixer", {"public": {}, "estimate": {}, "outbox": {}}), r + 1)
         self.links.virtual_s = float(state["virtual_s"])
         self.links.paused_s -= float(state["wall_s"])  # the wall clock continues where it stopped
         self.start_round = r + 1

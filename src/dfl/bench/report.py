@@ -2,7 +2,7 @@
 
     python -m dfl.bench.report bench/          # writes bench/results.md
 
-Reads what ``make bench`` leaves in the folder (``convergence/convergence.json``,
+Reads what ``make bench`` leaves in the folder (``convergence/convergence.json``, ``overlays/overlays.json``,
 ``links-*.json``, ``comm.json``, ``throughput.json``, ``scale.json``); a missing
 file is noted, not fatal. Every number in the report comes from those files.
 """
@@ -14,7 +14,7 @@ import json
 import os
 from pathlib import Path
 
-from dfl.bench import comm, convergence, links, scale
+from dfl.bench import comm, convergence, links, overlays, scale
 from dfl.errors import DflError, run_cli
 
 
@@ -33,6 +33,10 @@ def build_report(folder: Path) -> str:
                      + convergence.format_summary(s) + "\n\n![convergence](convergence/convergence.png)\n")
     else:
         parts.append("(not run)\n")
+    ov = _load(folder / "overlays" / "overlays.json")
+    parts.append("## Time to accuracy: ring, multigraph, bf16\n\n`python -m dfl.bench.overlays --out bench/overlays`\n")
+    parts.append(overlays.format_summary(ov["summary"], ov["budget"]) + "\n\n![overlays](overlays/overlays.png)\n"
+                 if ov else "(not run)\n")
     link_files = sorted(folder.glob("links-*.json"))
     parts.append("## Emulation fidelity\n\n`python -m dfl.bench.links --topology T --designs ring,mst,mbst,star,complete`\n")
     rows = [r for f in link_files for r in json.loads(f.read_text())]
