@@ -61,5 +61,5 @@ def test_overlay_bench_times_each_variant_to_the_rings_final_rmse(tmp_path):
     (tmp_path / "overlays" / "overlays.json").write_text(json.dumps({"budget": "20 rounds", "summary": summary,
                                                                      "curves": curves}))
     text = build_report(tmp_path)
-    assert "| multigraph | 0.1900 | 2.0 | 0.50x | 100.0 | 12 |" in text
-    assert "| ring+bf16 | 0.2100 | not reached |  | 180.0 | 20 |" in text
+    assert "| multigraph |  | 0.1900 | 2.0 | 2.0 | 0.50x | 100.0 | 12 |" in text
+    assert "| ring+bf16 |  | 0.2100 | 3.6 | not reached |  | 180.0 | 20 |" in text

@@ -14,6 +14,12 @@ never held up by a slow receiver:
    that depends only on round r-1 messages, so by induction on r nothing
    waits in a cycle.
 
+A multigraph's pipelined edge (used every n-th round, :mod:`dfl.multigraph`)
+keeps the same shape: its receiver posts the receive for round k0 + n as soon
+as round k0's message arrived, the sender posts that message right after it
+mixes in round k0 and waits on it in round k0 + 1, which needs only the
+receiver's round k0, so the induction holds.
+
 At most one receive and one send are outstanding per ordered pair, the shape
 gloo handles reliably. Each wait has a deadline; a silent or dead neighbour
 becomes a :class:`PeerFailure` that names it and the round.

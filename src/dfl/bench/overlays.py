@@ -1,16 +1,25 @@
 """Time to accuracy: ring against multigraph, float32 against bf16 messages, on real federations.
 
-    python -m dfl.bench.overlays [--data DIR] [--topologies gaia,nws] [--rounds 300] [--out bench/overlays]
+    python -m dfl.bench.overlays [--data DIR] [--topologies gaia,nws] [--rounds 200] [--budget emulated|rounds]
+                                 [--out bench/overlays]
 
-For each topology, four federations train the same model on the same data for the
-same number of rounds (the budget): ``ring``, ``multigraph``, ``ring+bf16`` and
-``multigraph+bf16``, with the base config's training settings (default
-``launch/real.yaml``, the settings tuned on real frames). Each is judged the way a
-user would: the emulated seconds until the federated model first reaches the
-ring's final test RMSE (evaluations every ``--eval-every`` rounds, so the figure
-is the first evaluation at or below it), beside the final RMSE, the mean emulated
-round time and the bytes each silo sent. Writes ``overlays.json`` and
-``overlays.png`` (RMSE against emulated time, one panel per topology).
+For each topology, four federations train the same model on the same data:
+``ring``, ``multigraph``, ``ring+bf16`` and ``multigraph+bf16``, with the base
+config's training settings (default ``launch/real.yaml``, the settings tuned on
+real frames). The budget is either the same number of rounds for all
+(``--budget rounds``) or the same emulated time (``--budget emulated``, the
+default): the ring trains ``--rounds`` rounds, and every other variant as many
+rounds as fit in the ring's emulated time, from its predicted round time (the
+max-plus clock of its overlay with the ring run's compute per round). The
+emulated clock counts a configured compute time (``--compute-ms``, default 10 ms
+a step, about a GPU's for this model), so the figures do not move with this
+machine's load; ``--compute-ms null`` counts each silo's CPU time instead.
+Each is judged the way a user would: the emulated seconds until the federated
+model first reaches the ring's final test RMSE (evaluations every ``--eval-every``
+rounds, so the figure is the first evaluation at or below it), beside the final
+RMSE, the mean emulated round time and the bytes each silo sent. Writes
+``overlays.json`` and ``overlays.png`` (RMSE against emulated time, one panel per
+topology).
 
 The data default is the HMB_3 development set beside the checkout when it exists
 (``../shared/data/udacity_hmb3_dev``), else a synthetic set is generated.
@@ -25,6 +34,8 @@ import tempfile
 from pathlib import Path
 
 
+import numpy as np
+
 from dfl import assets
 from dfl.bench.common import column, federation, silo_rows, synth_sets
 from dfl.bench.convergence import time_to
@@ -34,6 +45,44 @@ from dfl.runlog import read_jsonl
 VARIANTS = {"ring": ("ring", "none"), "multigraph": ("multigraph", "none"),
             "ring+bf16": ("ring", "bf16"), "multigraph+bf16": ("multigraph", "bf16")}
 DEV_DATA = Path("../shared/data/udacity_hmb3_dev")
+
+
+def rounds_in_ring_time(ring_dir: Path, topo: str, sets: dict, base: Path) -> int:
+    """How many rounds of the variant ``sets`` fit in the ring run's emulated time.
+
+    The variant's round time is predicted by the max-plus clock of its overlay (built as its
+    silos will build it) with each silo's compute per round as the ring run measured it.
+    """
+    from dfl import config, multigraph, topology
+    from dfl.comm import build_overlay
+    from dfl.models import build, count_parameters
+
+    rows = silo_rows(ring_dir)
+    if not rows:
+        raise DflError(f"{ring_dir}: no ring run to take the emulated budget from (run the ring first)")
+    ring_s = max(silo[-1]["emulated_s"] for silo in rows)
+    cfg = config.load_config(base, [f"{k}={v}" for k, v in sets.items()] + [f"topology.name={topo}"])
+    if cfg.links.compute_ms is not None:  # the emulated clock counts the configured Tc
+        compute_ms = np.full(len(rows), cfg.train.local_steps * cfg.links.compute_ms)
+    else:  # each silo's CPU time per round, as the ring run measured it
+        compute_ms = 1e3 * column(rows, "compute_s").mean(axis=1)
+    numel = count_parameters(build(cfg.model.name, (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)))
+    g = build_overlay(cfg, topology.load(topo), numel)
+    per_round_ms = multigraph.mean_round_ms(g, len(rows[0]), compute_ms)
+    return max(1, round(1e3 * ring_s / per_round_ms))
+
+
+def same_run(run_dir: Path, sets: dict) -> bool:
+    """Whether ``run_dir`` holds a finished run with these overlay, compression and round settings."""
+    import yaml
+
+    try:
+        saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        return False
+    return ((run_dir / "summary.json").is_file() and saved["topology"]["overlay"] == sets["topology.overlay"]
+            and saved["comm"]["compression"] == sets["comm.compression"]
+            and saved["train"]["rounds"] == sets["train.rounds"])
 
 
 def summarise(curves: dict[str, dict[str, list[dict]]], traffic: dict[str, dict[str, float]]) -> dict:
@@ -59,13 +108,14 @@ def format_summary(s: dict, budget: str) -> str:
     lines = [budget, ""]
     for topo, t in s.items():
         lines += [f"{topo}: target = the ring's final RMSE {t['target_rmse']:.4f}", "",
-                  "| variant | final RMSE | emulated s to target | vs ring | ms per round | MB sent per silo |",
-                  "|---|---:|---:|---:|---:|---:|"]
+                  "| variant | rounds | final RMSE | emulated s | emulated s to target | vs ring | ms per round "
+                  "| MB sent per silo |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for name, r in t["runs"].items():
             reached = "not reached" if r["emulated_to_target_s"] is None else f"{r['emulated_to_target_s']:.1f}"
             ratio = "" if r["over_ring"] is None else f"{r['over_ring']:.2f}x"
-            lines.append(f"| {name} | {r['final_rmse']:.4f} | {reached} | {ratio} | {r['round_ms']:.1f} | "
-                         f"{r['mb_sent_per_silo']:.0f} |")
+            lines.append(f"| {name} | {r.get('rounds', '')} | {r['final_rmse']:.4f} | {r['emulated_s']:.1f} | "
+                         f"{reached} | {ratio} | {r['round_ms']:.1f} | {r['mb_sent_per_silo']:.0f} |")
         lines.append("")
     return "\n".join(lines).rstrip()
 
@@ -97,7 +147,8 @@ def plot(curves: dict[str, dict[str, list[dict]]], s: dict, path: Path) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dfl.bench.overlays", description=__doc__.splitlines()[0],
-        epilog="examples:\n  python -m dfl.bench.overlays --topologies gaia,nws --rounds 300 --out bench/overlays\n"
+        epilog="examples:\n  python -m dfl.bench.overlays --topologies gaia,nws --rounds 200 --out bench/overlays\n"
+               "  python -m dfl.bench.overlays --budget rounds --rounds 200 --out bench/overlays-rounds\n"
                "  python -m dfl.bench.overlays --data MY_DRIVES --format dronet --variants ring,multigraph",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path,
@@ -108,9 +159,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--topologies", default="gaia,nws", help="comma-separated topologies (default %(default)s)")
     parser.add_argument("--variants", default=",".join(VARIANTS),
                         help=f"comma-separated variants, ring first: {', '.join(VARIANTS)} (default all)")
-    parser.add_argument("--rounds", type=int, default=300, help="rounds of every run, the budget (default %(default)s)")
+    parser.add_argument("--rounds", type=int, default=200, help="rounds of the ring run (default %(default)s)")
+    parser.add_argument("--budget", choices=("emulated", "rounds"), default="emulated",
+                        help="emulated: every variant gets the ring's emulated time; rounds: every variant "
+                             "--rounds rounds (default %(default)s)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="keep a run already in OUT/runs with the same overlay, compression and rounds")
     parser.add_argument("--eval-every", type=int, default=15, help="evaluate every K rounds (default %(default)s)")
     parser.add_argument("--input-size", type=int, default=64, help="frames are SIZE x SIZE (default %(default)s)")
+    parser.add_argument("--compute-ms", default="10",
+                        help="links.compute_ms, Tc per local step in the emulated clock; 'null' counts each silo's "
+                             "CPU time, which on a loaded machine moves with the load (default %(default)s ms)")
     parser.add_argument("--out", type=Path, default=Path("bench/overlays"),
                         help="folder for overlays.json, overlays.png and the runs (default %(default)s)")
     args = parser.parse_args(argv)
@@ -119,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown or not variants or variants[0] != "ring":
         raise DflError(f"--variants must start with ring and name only {', '.join(VARIANTS)}; got {args.variants}")
     sets = {"data.input_size": args.input_size, "train.rounds": args.rounds, "eval.every": args.eval_every,
-            "checkpoint.every": 0, "links.mode": "emulate", "links.compute_ms": "null"}
+            "checkpoint.every": 0, "links.mode": "emulate", "links.compute_ms": args.compute_ms}
     data = args.data if args.data is not None else (DEV_DATA if DEV_DATA.is_dir() else None)
     if data is None:
         data = Path(tempfile.gettempdir()) / f"dfl-bench-synth-{args.input_size}-22-150"
@@ -130,20 +189,36 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     curves: dict[str, dict[str, list[dict]]] = {}
     traffic: dict[str, dict[str, float]] = {}
+    budgets: dict[str, dict[str, int]] = {}
     for topo in [t.strip() for t in args.topologies.split(",") if t.strip()]:
-        curves[topo], traffic[topo] = {}, {}
+        curves[topo], traffic[topo], budgets[topo] = {}, {}, {}
         for name in variants:
             design, encoding = VARIANTS[name]
             run_dir = args.out / "runs" / f"{topo}-{name.replace('+', '-')}"
-            print(f"{topo} {name}: training {args.rounds} rounds ...", flush=True)
-            federation(topo, {**sets, "topology.overlay": design, "comm.compression": encoding}, run_dir,
-                       config=args.config)
+            rounds = args.rounds
+            if args.budget == "emulated" and name != "ring":
+                ring_dir = args.out / "runs" / f"{topo}-ring"
+                rounds = rounds_in_ring_time(ring_dir, topo, {**sets, "topology.overlay": design,
+                                                              "comm.compression": encoding}, args.config)
+            budgets[topo][name] = rounds
+            run_sets = {**sets, "topology.overlay": design, "comm.compression": encoding, "train.rounds": rounds}
+            if args.reuse and same_run(run_dir, run_sets):
+                print(f"{topo} {name}: kept the {rounds}-round run in {run_dir}", flush=True)
+            else:
+                print(f"{topo} {name}: training {rounds} rounds ...", flush=True)
+                federation(topo, run_sets, run_dir, config=args.config)
             curves[topo][name] = read_jsonl(run_dir / "metrics.jsonl")
             traffic[topo][name] = float(column(silo_rows(run_dir), "bytes_sent").sum(axis=1).mean() / 1e6)
             print(f"  final RMSE {curves[topo][name][-1]['rmse']:.4f} at {curves[topo][name][-1]['emulated_s']:.1f} "
                   "emulated s", flush=True)
     summary = summarise(curves, traffic)
-    budget = (f"{os.cpu_count()} cores; FADNet {args.input_size}x{args.input_size}, {args.rounds} rounds each "
+    for topo, rounds in budgets.items():
+        for name, r in rounds.items():
+            summary[topo]["runs"][name]["rounds"] = r
+    what = (f"the ring's emulated time (the ring {args.rounds} rounds, the others as many as fit)"
+            if args.budget == "emulated" else f"{args.rounds} rounds each")
+    tc = "measured CPU time" if args.compute_ms == "null" else f"Tc = {args.compute_ms} ms a step"
+    budget = (f"{os.cpu_count()} cores; FADNet {args.input_size}x{args.input_size}, {tc}, budget {what} "
               f"(base config {args.config.name}, data {data}), evaluated every {args.eval_every} rounds")
     (args.out / "overlays.json").write_text(json.dumps({"budget": budget, "summary": summary, "curves": curves},
                                                        indent=2))
