@@ -47,19 +47,21 @@ def test_overlay_bench_times_each_variant_to_the_rings_final_rmse(tmp_path):
                 for k, (rmse, t) in enumerate(points)]
 
     curves = {"gaia": {"ring": rows((0.22, 2.0), (0.20, 4.0)),
-                       "multigraph": rows((0.21, 1.0), (0.19, 2.0)),
+                       "multigraph": rows((0.19, 0.5), (0.21, 1.0), (0.19, 1.5), (0.19, 2.0)),
                        "ring+bf16": rows((0.23, 1.8), (0.21, 3.6))}}
     traffic = {"gaia": {"ring": 40.0, "multigraph": 12.0, "ring+bf16": 20.0}}
     s = overlays.summarise(curves, traffic)["gaia"]
     assert s["target_rmse"] == 0.20
     assert s["runs"]["ring"]["emulated_to_target_s"] == 4.0 and s["runs"]["ring"]["over_ring"] == 1.0
-    assert s["runs"]["multigraph"]["emulated_to_target_s"] == 2.0 and s["runs"]["multigraph"]["over_ring"] == 0.5
+    # the multigraph dips to the target at 0.5 s, leaves it, and holds it from 1.5 s on
+    assert s["runs"]["multigraph"]["emulated_to_target_s"] == 0.5 and s["runs"]["multigraph"]["held_s"] == 1.5
+    assert s["runs"]["multigraph"]["over_ring"] == 1.5 / 4.0
     assert s["runs"]["ring+bf16"]["emulated_to_target_s"] is None  # never at or below 0.20
-    assert s["runs"]["multigraph"]["round_ms"] == 1e3 * 2.0 / 20
+    assert s["runs"]["multigraph"]["round_ms"] == 1e3 * 2.0 / 40
     summary = overlays.summarise(curves, traffic)
     (tmp_path / "overlays").mkdir()
     (tmp_path / "overlays" / "overlays.json").write_text(json.dumps({"budget": "20 rounds", "summary": summary,
                                                                      "curves": curves}))
     text = build_report(tmp_path)
-    assert "| multigraph |  | 0.1900 | 2.0 | 2.0 | 0.50x | 100.0 | 12 |" in text
-    assert "| ring+bf16 |  | 0.2100 | 3.6 | not reached |  | 180.0 | 20 |" in text
+    assert "| multigraph |  | 0.1900 | 2.0 | 0.5 | 1.5 | 0.38x | 50.0 | 12 |" in text
+    assert "| ring+bf16 |  | 0.2100 | 3.6 | not reached | not reached |  | 180.0 | 20 |" in text

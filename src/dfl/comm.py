@@ -273,7 +273,7 @@ class Mixer:
                 self._outbox[every] = make()
         self._estimate = {j: PublicCopy(numel) for j in view.in_weights} if compression != "none" else {}
         self._in_flight: list[tuple[int, dist.Work]] = []  # pipelined sends not yet waited on
-        self._resend: list[tuple[int, int]] = []  # (group, due round) of messages a checkpoint had in flight
+        self._resend: list[int] = []  # groups whose message a checkpoint had in flight
         # The own weight as a float32 scalar tensor made once: mul_ by a Python float would convert it to a
         # fresh tensor every round; the product is the same (the float is rounded to float32 either way).
         self._own_weight = torch.zeros((), dtype=message.buffer.dtype)
@@ -294,7 +294,7 @@ class Mixer:
                 due = first_due(self.view.every_in(j), round)
                 if self._within(due):
                     self._post(j, due)
-        for every, due in self._resend:
+        for every in self._resend:
             self._in_flight += [(o, dist.isend(self._outbox[every].buffer, dst=o)) for o in self._groups[every]]
         self._resend = []
 
@@ -304,15 +304,15 @@ class Mixer:
     def _send_now(self, round: int) -> dict[int, dist.Work]:
         """This round's messages: every out-edge used every round, and every out-edge in round 0."""
         virtual_s, wall_s = self.links.send_stamp()
+        now = {every: group for every, group in self._groups.items() if every == 1 or round == 0}
+        if self.compression == "none":  # the live buffer, sealed once for every group
+            if now:
+                self._seal(self.message, round, virtual_s, wall_s)
+            return {o: dist.isend(self.message.buffer, dst=o) for group in now.values() for o in group}
         sends: dict[int, dist.Work] = {}
-        for every, group in self._groups.items():
-            if every > 1 and round > 0:
-                continue
-            if self.compression == "none":
-                box = self.message
-            else:
-                box = self._outbox[every]
-                self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(round))
+        for every, group in now.items():
+            box = self._outbox[every]
+            self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(round))
             self._seal(box, round, virtual_s, wall_s)
             sends.update({o: dist.isend(box.buffer, dst=o) for o in group})
         return sends
@@ -427,4 +427,4 @@ class Mixer:
             self._outbox[every].buffer.copy_(buffer)
             due = first_due(every, round)
             if due > 0 and self._within(due):  # sent after the checkpoint's round, not yet delivered
-                self._resend.append((every, due))
+                self._resend.append(every)

@@ -15,9 +15,10 @@ emulated clock counts a configured compute time (``--compute-ms``, default 10 ms
 a step, about a GPU's for this model), so the figures do not move with this
 machine's load; ``--compute-ms null`` counts each silo's CPU time instead.
 Each is judged the way a user would: the emulated seconds until the federated
-model first reaches the ring's final test RMSE (evaluations every ``--eval-every``
-rounds, so the figure is the first evaluation at or below it), beside the final
-RMSE, the mean emulated round time and the bytes each silo sent. Writes
+model reaches the ring's final test RMSE (evaluations every ``--eval-every``
+rounds): the first evaluation at or below it, and the first from which every
+later one stays there (the headline, as one evaluation can dip by luck), beside
+the final RMSE, the mean emulated round time and the bytes each silo sent. Writes
 ``overlays.json`` and ``overlays.png`` (RMSE against emulated time, one panel per
 topology).
 
@@ -85,20 +86,39 @@ def same_run(run_dir: Path, sets: dict) -> bool:
             and saved["train"]["rounds"] == sets["train.rounds"])
 
 
+def held_from(rows: list[dict], target: float, key: str) -> float | None:
+    """The first time (``key``) from which every later evaluation is at or below ``target``.
+
+    Test RMSE between evaluations moves by a few thousandths either way, so the first
+    evaluation that dips to a target can be luck; this one is where the model stays.
+    """
+    held = None
+    for r in rows:
+        if r["rmse"] <= target:
+            held = r[key] if held is None else held
+        else:
+            held = None
+    return held
+
+
 def summarise(curves: dict[str, dict[str, list[dict]]], traffic: dict[str, dict[str, float]]) -> dict:
-    """Per topology: the ring's final RMSE as the target, and each variant's time to it."""
+    """Per topology: the ring's final RMSE as the target, and each variant's time to it.
+
+    ``emulated_to_target_s`` is the first evaluation at or below the target, ``held_s`` the
+    first from which it stays there, and ``over_ring`` the ratio of ``held_s`` to the ring's.
+    """
     out = {}
     for topo, runs in curves.items():
         target = runs["ring"][-1]["rmse"]
-        ring_time = time_to(runs["ring"], target, "emulated_s")
+        ring_held = held_from(runs["ring"], target, "emulated_s")
         rows = {}
         for name, rows_ in runs.items():
             last = rows_[-1]
-            reached = time_to(rows_, target, "emulated_s")
+            held = held_from(rows_, target, "emulated_s")
             rows[name] = {"final_rmse": last["rmse"], "final_eva": last.get("eva"), "emulated_s": last["emulated_s"],
                           "wall_s": last["wall_s"], "round_ms": 1e3 * last["emulated_s"] / (last["round"] + 1),
-                          "emulated_to_target_s": reached,
-                          "over_ring": None if reached is None or not ring_time else reached / ring_time,
+                          "emulated_to_target_s": time_to(rows_, target, "emulated_s"), "held_s": held,
+                          "over_ring": None if held is None or not ring_held else held / ring_held,
                           "mb_sent_per_silo": traffic[topo][name]}
         out[topo] = {"target_rmse": target, "runs": rows}
     return out
@@ -108,14 +128,16 @@ def format_summary(s: dict, budget: str) -> str:
     lines = [budget, ""]
     for topo, t in s.items():
         lines += [f"{topo}: target = the ring's final RMSE {t['target_rmse']:.4f}", "",
-                  "| variant | rounds | final RMSE | emulated s | emulated s to target | vs ring | ms per round "
-                  "| MB sent per silo |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| variant | rounds | final RMSE | emulated s | first at target (s) | held at target from (s) "
+                  "| vs ring | ms per round | MB sent per silo |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for name, r in t["runs"].items():
-            reached = "not reached" if r["emulated_to_target_s"] is None else f"{r['emulated_to_target_s']:.1f}"
+            def when(v):
+                return "not reached" if v is None else f"{v:.1f}"
             ratio = "" if r["over_ring"] is None else f"{r['over_ring']:.2f}x"
             lines.append(f"| {name} | {r.get('rounds', '')} | {r['final_rmse']:.4f} | {r['emulated_s']:.1f} | "
-                         f"{reached} | {ratio} | {r['round_ms']:.1f} | {r['mb_sent_per_silo']:.0f} |")
+                         f"{when(r['emulated_to_target_s'])} | {when(r['held_s'])} | {ratio} | {r['round_ms']:.1f} | "
+                         f"{r['mb_sent_per_silo']:.0f} |")
         lines.append("")
     return "\n".join(lines).rstrip()
 
