@@ -62,7 +62,7 @@ overlays: setup
 bench: bench-convergence bench-links bench-comm bench-throughput bench-scale bench-exchange bench-overlays
 	$(PY) -m dfl.bench.report bench
 
-## time to accuracy: ring vs multigraph, float32 vs bf16 messages, on gaia and nws (about 45 minutes)
+## time to accuracy: ring vs multigraph, float32 vs bf16 messages, on gaia and nws (about 50 minutes)
 bench-overlays: setup
 	$(PY) -m dfl.bench.overlays --topologies gaia,nws --rounds 150 --eval-every 10 --out bench/overlays
 	-cp bench/overlays/overlays.png docs/overlays.png

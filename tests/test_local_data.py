@@ -103,7 +103,7 @@ def test_silos_read_only_their_own_folders_and_send_only_the_model(silo_tree, tm
     for rank in range(4):
         comm = read_comm(audit_dir / f"silo_{rank:02d}.comm.jsonl")
         sent = [c for c in comm if c["op"] in ("isend", "send")]
-        assert {c["caller"] for c in sent} == {"dfl.comm:Mixer.mix_"}
+        assert {c["caller"] for c in sent} == {"dfl.comm:Mixer._send_now"}  # the only sender of messages
         assert sum(c["bytes"] for c in sent) == ROUNDS * out_degree * message_bytes
         assert sum(r["bytes_sent"] for r in rows[rank]) == ROUNDS * out_degree * message_bytes
         collectives = {}
