@@ -29,7 +29,9 @@ N = 6
 ROUND, SENDER = 5, 1
 FIELD = HEADER_FIELDS.index("crc32")
 have_crc32c = pytest.mark.skipif("crc32c" not in available_checksums(), reason="google-crc32c not installed")
-EVERY = [pytest.param(name, marks=have_crc32c if name == "crc32c" else ()) for name in CHECKSUMS]
+have_xxh3 = pytest.mark.skipif("xxh3" not in available_checksums(), reason="xxhash not installed")
+NEEDS = {"crc32c": have_crc32c, "xxh3": have_xxh3}
+EVERY = [pytest.param(name, marks=NEEDS.get(name, ())) for name in CHECKSUMS]
 
 
 def sealed(checksum: str | None = None, values=None) -> FlatMessage:
@@ -57,15 +59,28 @@ def test_crc32c_sender_and_receiver_agree():
     assert check(msg) is None
 
 
+@have_xxh3
+def test_xxh3_is_kind_2_and_the_low_32_bits_of_xxh3_64():
+    import xxhash
+
+    msg = sealed("xxh3")
+    field = msg.read_header()["crc32"]
+    assert field == CHECKSUMS["xxh3"] * KIND_SCALE + (xxhash.xxh3_64_intdigest(msg.payload.numpy().tobytes())
+                                                       & 0xFFFFFFFF)
+    assert field // KIND_SCALE == 2
+    assert check(msg) is None
+
+
 def test_kind_zero_is_the_plain_zlib_crc32_as_before():
     msg = sealed("crc32")
     assert msg.read_header()["crc32"] == zlib.crc32(msg.payload.numpy().tobytes())
     assert check(msg) is None
 
 
-def test_the_default_is_the_fast_one_where_installed():
+def test_the_default_is_the_fastest_one_installed():
     fast = "crc32c" in available_checksums() and flat._fast_crc32c()
-    assert flat.DEFAULT_CHECKSUM == ("crc32c" if fast else "crc32")
+    expected = "xxh3" if "xxh3" in available_checksums() else "crc32c" if fast else "crc32"
+    assert flat.DEFAULT_CHECKSUM == expected
     assert FlatMessage(N).checksum_name == flat.DEFAULT_CHECKSUM
 
 
@@ -113,7 +128,7 @@ def test_an_unknown_checksum_kind_is_refused_naming_it():
     msg.header[FIELD] = 7 * KIND_SCALE + zlib.crc32(msg.payload.numpy().tobytes())
     got = check(msg)
     assert got.startswith("has crc32 field of checksum kind 7, which no algorithm of this dfl has"), got
-    assert "0 crc32" in got and "1 crc32c" in got
+    assert "0 crc32" in got and "1 crc32c" in got and "2 xxh3" in got
 
 
 def test_a_checksum_this_silo_cannot_compute_is_refused_not_miscompared(monkeypatch):
@@ -127,6 +142,9 @@ def test_a_checksum_this_silo_cannot_compute_is_refused_not_miscompared(monkeypa
         FlatMessage(N, checksum="crc32c")
     with pytest.raises(ValueError, match="checksum 'md5': unknown"):
         FlatMessage(N, checksum="md5")
+    msg.header[FIELD] = CHECKSUMS["xxh3"] * KIND_SCALE + 12345
+    monkeypatch.setitem(flat.IMPLEMENTATIONS, "xxh3", None)  # as on an install without xxhash
+    assert check(msg) == "uses checksum xxh3, which this silo cannot compute: it needs xxhash (pip install 'dfl[fast]')"
 
 
 @pytest.mark.parametrize("value", [-1.0, 2.0**53, float("nan"), 1.5])

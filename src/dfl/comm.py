@@ -44,7 +44,7 @@ from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
 from dfl.delay import DelayParams
 from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name
 from dfl.links import LinkLayer
-from dfl.mixing import OverlayView
+from dfl.mixing import OverlayView, average_into_
 
 if TYPE_CHECKING:
     from dfl.config import Config
@@ -274,9 +274,6 @@ class Mixer:
         self._estimate = {j: PublicCopy(numel) for j in view.in_weights} if compression != "none" else {}
         self._in_flight: list[tuple[int, dist.Work]] = []  # pipelined sends not yet waited on
         self._resend: list[int] = []  # groups whose message a checkpoint had in flight
-        # The own weight as a float32 scalar tensor made once: mul_ by a Python float would convert it to a
-        # fresh tensor every round; the product is the same (the float is rounded to float32 either way).
-        self._own_weight = torch.zeros((), dtype=message.buffer.dtype)
 
     def _within(self, round: int) -> bool:
         return self.rounds is None or round < self.rounds
@@ -394,15 +391,13 @@ class Mixer:
         stats.wait_s = time.monotonic() - t0
 
         # A neighbour not mixed in (a weak edge this round, a rejected message) leaves its weight with this silo,
-        # so rows still sum to 1. The arithmetic and its order are dfl.simulate's (own weight first, then
-        # in-neighbours in in_weights order), so processes and the one-process simulation agree bit for bit.
+        # so rows still sum to 1. dfl.simulate mixes through the same function with the terms in the same
+        # (in_weights) order, so processes and the one-process simulation agree bit for bit.
         own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
+        lossy = self.compression != "none"
         with torch.no_grad():
-            self._own_weight.fill_(own)
-            msg.payload.mul_(self._own_weight)
-            for j, weight in accepted.items():
-                value = self._estimate[j].value if self.compression != "none" else due[j][0].payload
-                msg.payload.add_(value, alpha=weight)
+            average_into_(msg.payload, own, [(w, self._estimate[j].value if lossy else due[j][0].payload)
+                                             for j, w in accepted.items()])
         self._send_ahead(round)
         return stats
 

@@ -16,10 +16,12 @@ The checksum field (``crc32``, its name kept from when zlib's CRC-32 was the onl
 one) holds ``kind * 2**32 + value``: the 32-bit checksum and, above it, which
 algorithm the sender used (:data:`CHECKSUMS`), so a receiver verifies with the
 sender's algorithm or refuses a message it cannot verify, and a kind-0 header
-reads exactly as a plain CRC-32 did. CRC-32C (``pip install 'dfl[fast]'``,
-google-crc32c: SSE4.2/ARMv8 instructions, about 3x faster than zlib here) is
-used where installed, zlib's CRC-32 otherwise; every silo of one install picks
-the same one (:data:`DEFAULT_CHECKSUM`).
+reads exactly as a plain CRC-32 did. With ``pip install 'dfl[fast]'`` senders use
+XXH3 (the xxhash package, its 64-bit hash cut to the low 32 bits: about 3x
+faster than CRC-32C and 10x faster than zlib's CRC-32 on a 1.26 MB message
+here); CRC-32C (google-crc32c, SSE4.2/ARMv8 instructions) where only that is
+installed, zlib's CRC-32 otherwise. Every silo of one install picks the same one
+(:data:`DEFAULT_CHECKSUM`); any silo verifies every kind it has a package for.
 """
 
 from __future__ import annotations
@@ -37,9 +39,10 @@ HEADER_LEN = len(HEADER_FIELDS)
 
 #: Checksum algorithms by name, with the kind that the header's checksum field carries above its 32-bit value.
 #: Kinds are part of the wire format: a new algorithm takes a new number, and none is ever reused.
-CHECKSUMS = {"crc32": 0, "crc32c": 1}
+CHECKSUMS = {"crc32": 0, "crc32c": 1, "xxh3": 2}
 #: Where the package computing each one comes from, for a receiver's reason when it is missing.
-CHECKSUM_PACKAGES = {"crc32": "zlib (the standard library)", "crc32c": "google-crc32c (pip install 'dfl[fast]')"}
+CHECKSUM_PACKAGES = {"crc32": "zlib (the standard library)", "crc32c": "google-crc32c (pip install 'dfl[fast]')",
+                     "xxh3": "xxhash (pip install 'dfl[fast]')"}
 KIND_SCALE = 2**32  # the checksum field is kind * KIND_SCALE + a 32-bit value, exact in a float64
 
 
@@ -52,6 +55,19 @@ def _crc32c() -> Callable[[memoryview], int] | None:
     return google_crc32c.value
 
 
+def _xxh3() -> Callable[[memoryview], int] | None:
+    """XXH3's 64-bit hash cut to 32 bits (the header's value field), or None where xxhash is missing."""
+    try:
+        from xxhash import xxh3_64_intdigest
+    except ImportError:
+        return None
+
+    def value(data: memoryview) -> int:
+        return xxh3_64_intdigest(data) & 0xFFFFFFFF
+
+    return value
+
+
 def _fast_crc32c() -> bool:
     """Whether google-crc32c is its compiled extension (its pure-Python fallback is far slower than zlib)."""
     try:
@@ -62,9 +78,10 @@ def _fast_crc32c() -> bool:
 
 
 #: The function computing each algorithm on this install; None where its package is missing.
-IMPLEMENTATIONS: dict[str, Callable[[memoryview], int] | None] = {"crc32": zlib.crc32, "crc32c": _crc32c()}
+IMPLEMENTATIONS: dict[str, Callable[[memoryview], int] | None] = {"crc32": zlib.crc32, "crc32c": _crc32c(),
+                                                                 "xxh3": _xxh3()}
 #: What this install's senders use: the same on every silo of a federation started from one install.
-DEFAULT_CHECKSUM = "crc32c" if _fast_crc32c() else "crc32"
+DEFAULT_CHECKSUM = "xxh3" if IMPLEMENTATIONS["xxh3"] else "crc32c" if _fast_crc32c() else "crc32"
 
 
 def available_checksums() -> list[str]:

@@ -50,6 +50,21 @@ def consensus_matrix(overlay: nx.DiGraph) -> np.ndarray:
     return a
 
 
+def average_into_(own, own_weight: float, terms) -> None:
+    """``own <- own_weight * own + sum_j w_j * y_j`` in place, for ``terms`` of ``(w_j, y_j)`` tensors.
+
+    The weights sum to 1 (a row of ``A``), so a running average that folds each term in with
+    ``own.lerp_(y_j, w_j / W_j)``, ``W_j`` the weight folded in so far, ends at the weighted sum.
+    Each term costs one pass (read ``own`` and ``y_j``, write ``own``); scaling ``own`` first would
+    cost one more. :class:`dfl.comm.Mixer` and :mod:`dfl.simulate` both mix through this, in the same
+    term order, so processes and the one-process simulation agree bit for bit.
+    """
+    folded = own_weight
+    for weight, value in terms:
+        folded += weight
+        own.lerp_(value, weight / folded)
+
+
 def validate(a: np.ndarray, overlay: nx.DiGraph) -> None:
     """Check a consensus matrix against its overlay; raise ``ValueError`` if it fails.
 

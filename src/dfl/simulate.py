@@ -119,9 +119,8 @@ def mix_(views: list[mixing.OverlayView], messages: list[FlatMessage]) -> None:
     """``X <- A X`` over the payloads, summing in the order each silo's mixer does."""
     mixed = []
     for view, msg in zip(views, messages):
-        out = msg.payload.clone().mul_(view.self_weight)
-        for j, weight in view.in_weights.items():
-            out.add_(messages[j].payload, alpha=weight)
+        out = msg.payload.clone()
+        mixing.average_into_(out, view.self_weight, [(w, messages[j].payload) for j, w in view.in_weights.items()])
         mixed.append(out)
     for msg, out in zip(messages, mixed):
         msg.payload.copy_(out)
@@ -164,7 +163,7 @@ class Exchange:
         for i, view in enumerate(self.views):
             due = [j for j in view.in_weights if r % view.every_in(j) == 0]
             own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in due)
-            out = msgs[i].payload.clone().mul_(torch.tensor(own, dtype=torch.float32))
+            terms = []
             for j in due:
                 n = view.every_in(j)
                 if lossy:
@@ -172,7 +171,9 @@ class Exchange:
                     value = self.estimate[(i, j)].value
                 else:
                     value = msgs[j].payload if n == 1 or r == 0 else self.ahead[(j, n)]
-                out.add_(value, alpha=view.in_weights[j])
+                terms.append((view.in_weights[j], value))
+            out = msgs[i].payload.clone()
+            mixing.average_into_(out, own, terms)
             mixed.append(out)
         for msg, out in zip(msgs, mixed):
             msg.payload.copy_(out)

@@ -1,6 +1,6 @@
 """The exchange's own cost: ``Mixer.mix_`` against a bare gloo send/receive of the same buffer.
 
-    python -m dfl.bench.exchange [--topology gaia] [--designs ring] [--rounds 100] [--checksums crc32,crc32c]
+    python -m dfl.bench.exchange [--topology gaia] [--designs ring] [--rounds 100] [--checksums crc32,crc32c,xxh3]
 
 Starts one process per silo of the topology on this machine (gloo on loopback,
 one torch thread each, links off, no compute between rounds) and, in those same
@@ -201,7 +201,7 @@ def parse_checksums(text: str) -> tuple[str, ...]:
     missing = [n for n in names if n not in available_checksums()]
     if not names or missing:
         raise DflError(f"--checksums {text!r}: this install computes {', '.join(available_checksums())} "
-                       "(crc32c needs pip install 'dfl[fast]')")
+                       "(crc32c and xxh3 need pip install 'dfl[fast]')")
     return names
 
 
@@ -226,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="message of this many float32 parameters instead of the model's (small runs, tests)")
     parser.add_argument("--checksums", default=",".join(available_checksums()),
                         help="comma-separated checksums mix_ is timed with, each in its own blocks: crc32 (zlib, "
-                             "the fallback), crc32c (google-crc32c, the 'fast' extra) (default: all this install "
+                             "the fallback), crc32c (google-crc32c) and xxh3 (xxhash), both in the 'fast' extra "
+                             "(default: all this install "
                              f"computes, %(default)s; senders default to {DEFAULT_CHECKSUM} here)")
     parser.add_argument("--rounds", type=int, default=100,
                         help="timed rounds per variant, after one warm-up block (default %(default)s)")
