@@ -36,9 +36,11 @@ def synth4(tmp_path_factory) -> Path:
 
 
 def torchrun(nproc: int, *args: str, env: dict | None = None, timeout: float = 400,
-             extra: tuple[str, ...] = (), module: str = "dfl.silo") -> subprocess.CompletedProcess:
-    """Run ``torchrun --standalone --nproc-per-node N [extra] -m MODULE ARGS`` and capture it."""
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(nproc),
+             extra: tuple[str, ...] = (), module: str = "dfl.silo",
+             launcher: str = "dfl.torchrun") -> subprocess.CompletedProcess:
+    """Run ``python -m LAUNCHER --standalone --nproc-per-node N [extra] -m MODULE ARGS`` and capture it: dfl's
+    forking torchrun by default, ``torch.distributed.run`` for plain torchrun."""
+    cmd = [sys.executable, "-m", launcher, "--standalone", "--nproc-per-node", str(nproc),
            *extra, "-m", module, *args]
     full_env = {**os.environ, "OMP_NUM_THREADS": "1", **(env or {})}
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=full_env, cwd=REPO)

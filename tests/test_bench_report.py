@@ -35,7 +35,7 @@ def test_report_quotes_the_result_files(tmp_path):
     assert "| DFL gaia | 0.1500 | 2.0 | 10.0 | 10.00 | 0.33 |" in text
     assert "| SFL gaia | 0.1700 | 6.0 | 12.0 | 3.33 |  |" in text
     assert "Ratio dfl / simulation: **1.25**" in text
-    assert "| geant | 40 | 80.0 | 2.00 | 300 / 320 | 12.0 | 120 |" in text
+    assert "| geant | 40 | exec | 80.0 | 2.00 | 300 / 320 | 12.0 | 120 |" in text
     assert "## Runtime overhead" in text and "(not run)" in text  # comm.json is missing
 
 

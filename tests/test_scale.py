@@ -28,7 +28,8 @@ def test_large_federation_end_to_end(name, silos, tmp_path):
     assert (tmp_path / "run" / "summary.json").is_file()
     # the breakdown: every phase measured on every silo; memory the machine holds is the sum of PSS, not of RSS
     assert row["launch_to_first_round_s"] > row["startup_max_s"]
-    assert row["imports"]["torch"]["before_first_round"] == silos
+    assert row["launch"] == "fork" and row["preloaded"]["cpu_s"] > 0.5  # as dfl run starts silos
+    assert row["imports"]["torch"]["before_first_round"] == 0  # imported once, by the fork server
     mem = row["memory"]
     assert mem["uss_first_round_total_mb"] <= mem["pss_first_round_total_mb"] < mem["rss_first_round_total_mb"]
     assert mem["silos_fit"] > 0

@@ -24,32 +24,47 @@ def check_process_report(report: dict, rank: int) -> None:
     assert times == sorted(times), phases
     assert [cpu[k] for k in ORDER] == sorted(cpu[k] for k in ORDER) and cpu["process_start"] == 0.0
     assert report["startup_s"] == pytest.approx(phases["first_round"] - phases["process_start"], abs=0.05)
-    assert 0 < cpu["imports_done"] - cpu["module_start"] < phases["imports_done"] - phases["module_start"] + 0.05
+    if report["preloaded"] is None:  # a forked silo has nothing left to import: the two marks are one
+        assert 0 < cpu["imports_done"] - cpu["module_start"] < phases["imports_done"] - phases["module_start"] + 0.05
     assert phases["module_start"] - phases["process_start"] < 30  # the interpreter's own start, before silo.py runs
     for when in ("first_round", "end"):
         mem = report["memory_mb"][when]
         assert 20 < mem["uss"] <= mem["pss"] <= mem["rss"] < 2000, (when, mem)
     assert report["memory_mb"]["end"]["rss"] <= report["peak_rss_mb"] + 1
     imports = report["imports_s"]
-    assert 0 < imports["torch"] < phases["imports_done"] - phases["module_start"] + 0.05
+    if report["preloaded"] is not None:  # forked by dfl.torchrun: the launcher imported torch, once for all
+        assert "torch" not in imports and 0.2 < report["preloaded"]["cpu_s"] < report["preloaded"]["wall_s"] + 0.05
+        assert cpu["imports_done"] == cpu["module_start"] < 0.5  # nothing left to import here
+    else:
+        assert 0 < imports["torch"] < phases["imports_done"] - phases["module_start"] + 0.05
+        assert 0 < report["imports_cpu_s"]["torch"] <= imports["torch"] + 0.05
     assert "matplotlib" not in imports  # plotting is for the command line, never a silo
     assert "torch._dynamo" not in imports  # torch.optim's Adam no longer pulls it in (keep_dynamo_unimported)
     if rank != 0:  # only rank 0 decodes (on a cache miss); every other silo maps the decode cache
         assert "cv2" not in imports
     assert set(report["imports_at"]) == set(report["imports_cpu_s"]) == set(imports)
-    assert 0 < report["imports_cpu_s"]["torch"] <= imports["torch"] + 0.05
 
 
 @pytest.mark.slow
 def test_process_reports_on_a_small_federation(tmp_path):
     """Four silos end to end through the scale benchmark: every report plausible, the breakdown adds up."""
-    row = scale.run_scale(str(SQUARE), rounds=2, input_size=16, data_dir=tmp_path, run_dir=tmp_path / "run")
-    reports = scale.read_reports(tmp_path / "run", 4)
-    for rank, report in enumerate(reports):
-        check_process_report(report, rank)
-    assert row["imports"]["matplotlib"] == {"median_s": None, "cpu_median_s": None, "before_first_round": 0,
-                                            "after_first_round": 0}
-    assert row["imports"]["torch"]["before_first_round"] == 4
+    rows = {}
+    for launch in ("fork", "exec"):
+        run_dir = tmp_path / f"run-{launch}"
+        rows[launch] = row = scale.run_scale(str(SQUARE), rounds=2, input_size=16, data_dir=tmp_path, run_dir=run_dir,
+                                             launch=launch)
+        for rank, report in enumerate(scale.read_reports(run_dir, 4)):
+            check_process_report(report, rank)
+            assert (report["preloaded"] is not None) == (launch == "fork")
+        assert row["launch"] == launch and (row["preloaded"] is not None) == (launch == "fork")
+        assert row["imports"]["matplotlib"] == {"median_s": None, "cpu_median_s": None, "before_first_round": 0,
+                                                "after_first_round": 0}
+    assert rows["exec"]["imports"]["torch"]["before_first_round"] == 4
+    assert rows["fork"]["imports"]["torch"]["before_first_round"] == 0  # imported once, in the launcher
+    # what forking buys: the imports' pages held once, not per silo
+    assert rows["fork"]["memory"]["uss_per_silo_mb"] < 0.6 * rows["exec"]["memory"]["uss_per_silo_mb"]
+    text = scale.format_rows(list(rows.values()))
+    assert "| imports in the launcher, once (fork) |" in text and "(4, fork)" in text and "(4, exec)" in text
     phases = row["phases"]
     assert set(phases) == {label for label, _, _ in scale.PHASES}
     assert row["startup_max_s"] < row["launch_to_first_round_s"] < row["total_s"]  # torchrun starts first
@@ -72,7 +87,7 @@ def test_breakdown_and_projection_arithmetic():
 
     reports = [report(0.0, 100.0), report(2.0, 120.0)]
     got = scale.breakdown(reports, launched=99.0)
-    assert got["launcher (torchrun)"] == {"median_s": 2.0, "max_s": 3.0, "cpu_median_s": 0.0}
+    assert got["launcher (torchrun; fork: and its imports)"] == {"median_s": 2.0, "max_s": 3.0, "cpu_median_s": 0.0}
     assert got["imports"] == {"median_s": 1.0, "max_s": 1.0, "cpu_median_s": 0.5}
     mem = scale.memory_summary(reports, total_mb=10_000.0, reserve_mb=1_000.0)
     assert mem["uss_per_silo_mb"] == 115.0 and mem["shared_mb"] == 20.0  # sum(PSS) - sum(USS), the larger
@@ -128,4 +143,4 @@ def test_old_result_files_still_format():
     old = [{"topology": "gaia", "silos": 11, "total_s": 28.6, "startup_max_s": 21.9, "startup_mean_s": 21.8,
             "startup_per_silo_s": 1.99, "rss_mean_mb": 376.0, "rss_max_mb": 381.3, "rss_total_mb": 4135.9}]
     text = scale.format_rows(old)
-    assert text.count("| topology |") == 1 and "| gaia | 11 | 21.9 | 1.99 | 376 / 381 | 4.0 | 29 |" in text
+    assert text.count("| topology |") == 1 and "| gaia | 11 | exec | 21.9 | 1.99 | 376 / 381 | 4.0 | 29 |" in text

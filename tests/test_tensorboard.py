@@ -82,7 +82,7 @@ def silo_row(rank: int, r: int, **extra) -> dict:
     """A row as dfl.silo writes it (float32-exact values, since TensorBoard stores floats)."""
     return {"round": r, "time": 1.7e9 + 10 * r + rank, "wall_s": 0.5 * (r + 1), "emulated_s": 0.25 * (r + 1),
             "loss": 1.0 / (r + 1), "compute_s": 0.125, "compute_wall_s": 0.25 + rank, "wait_s": 0.75, "link_s": 0.5,
-            "bytes_sent": 1024 * (r + 1), "bytes_received": 2048, "rejected": r % 2, **extra}
+            "bytes_sent": 1024 * (r + 1), "bytes_received": 2048, "rejected": r % 2, "slot_wait_s": 0.0625, **extra}
 
 
 def evaluation(r: int, **extra) -> dict:
@@ -110,6 +110,7 @@ def test_live_sinks_write_what_the_rows_hold(tbx, tmp_path):
     assert steps_values(silo, "round_time/link_s") == [(r, 0.5) for r in range(3)]
     assert steps_values(silo, "round_time/neighbour_wait_s") == [(r, 0.25) for r in range(3)]  # 0.75 - 0.5
     assert steps_values(silo, "round_time/compute_cpu_s") == [(r, 0.125) for r in range(3)]
+    assert steps_values(silo, "round_time/slot_wait_s") == [(r, 0.0625) for r in range(3)]
     assert steps_values(silo, "traffic/bytes_sent") == [(0, 1024), (1, 2048), (2, 3072)]
     assert steps_values(silo, "traffic/rejected") == [(0, 0), (1, 1), (2, 0)]
     assert steps_values(silo, "clock/emulated_s") == [(0, 0.25), (1, 0.5), (2, 0.75)]

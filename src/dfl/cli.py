@@ -8,7 +8,11 @@
 ``dfl run`` checks the config (one-line errors, before any process starts),
 reads the silo count from its topology and runs, on this machine::
 
-    torchrun --standalone --nproc-per-node N -m dfl.silo --config CONFIG ...
+    python -m dfl.torchrun --standalone --nproc-per-node N -m dfl.silo --config CONFIG ...
+
+which is torchrun with the silos forked from a process that already imported
+them (:mod:`dfl.torchrun`: seconds to the first round, the imports' memory
+shared); ``--exec`` runs plain ``torchrun`` (a fresh interpreter per silo).
 
 The silos' own log lines reach the terminal; everything else torchrun prints
 (its agent's warnings, the per-rank failure report, Python tracebacks) goes to
@@ -41,11 +45,14 @@ REPORT_FILE = "torchrun.log"
 # What the silos log (runlog.setup_logging) and their one-line errors; the rest is torchrun's.
 _DFL_LINE = re.compile(r"^(\d\d:\d\d:\d\d (\[silo \d+\] )?[A-Z]+ |error: )")
 _FAILURE = re.compile(r"^\s*rank\s*:\s*(\d+) \(local_rank.*?\n\s*exitcode\s*:\s*(-?\d+)", re.M)
+_EXIT_LINE = re.compile(r"^dfl\.torchrun: rank (\d+) \(pid \d+\) exitcode (-?\d+)$", re.M)
 
 
 def torchrun_command(cfg_path: Path | None, overrides: list[str], resume: Path | None, num_silos: int,
-                     max_restarts: int, module: str = "dfl.silo", overwrite: bool = False) -> list[str]:
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(num_silos)]
+                     max_restarts: int, module: str = "dfl.silo", overwrite: bool = False,
+                     fork: bool = True) -> list[str]:
+    launcher = "dfl.torchrun" if fork else "torch.distributed.run"
+    cmd = [sys.executable, "-m", launcher, "--standalone", "--nproc-per-node", str(num_silos)]
     if max_restarts:
         cmd += ["--max-restarts", str(max_restarts)]
     cmd += ["-m", module]
@@ -77,9 +84,17 @@ def process_name(rank: int, module: str) -> str:
 
 
 def torchrun_failures(report_text: str) -> dict[int, int]:
-    """Exit code per failed rank from torchrun's last failure report (negative: killed by that signal)."""
+    """Exit code per failed rank from torchrun's last failure report (negative: killed by that signal), with
+    the last attempt's codes of every process where dfl.torchrun printed them (its agent reports only the first)."""
+    from dfl.torchrun import EXIT_HEADER
+
     start = report_text.rfind("Failures:")
-    return {int(rank): int(code) for rank, code in _FAILURE.findall(report_text[start:] if start >= 0 else "")}
+    codes = {int(rank): int(code) for rank, code in _FAILURE.findall(report_text[start:] if start >= 0 else "")}
+    block = report_text.rfind(EXIT_HEADER)
+    if block >= 0:
+        codes.update({int(rank): int(code) for rank, code in _EXIT_LINE.findall(report_text[block:])
+                      if int(code) != 0})
+    return codes
 
 
 def _signal_name(code: int) -> str:
@@ -216,7 +231,8 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     if args.resume is None and not args.overwrite:
         rundir.refuse_reuse(run_dir)
     n = num_silos + extra_ranks
-    cmd = torchrun_command(cfg_path, args.overrides, args.resume, n, args.max_restarts, module, args.overwrite)
+    cmd = torchrun_command(cfg_path, args.overrides, args.resume, n, args.max_restarts, module, args.overwrite,
+                           fork=not args.exec)
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
     # one machine: keep gloo on loopback unless the user picked an interface
@@ -268,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--overwrite", action="store_true",
                        help="start afresh even if output.dir holds another run, removing that run's state "
                             "(without it such a directory is refused)")
+        p.add_argument("--exec", action="store_true",
+                       help="start every silo as a fresh interpreter (plain torchrun) instead of forking them from "
+                            "a launcher that has imported torch and dfl once (dfl.torchrun)")
 
     p = sub.add_parser("run", help="train a DFL federation on this machine", formatter_class=raw,
                        description="Train a peer-to-peer (DPASGD) federation: one torchrun process per silo of "

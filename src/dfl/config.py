@@ -259,6 +259,19 @@ class OutputConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RuntimeConfig:
+    """How the silo processes share their host; nothing here changes what they compute (not in the resume hash)."""
+
+    compute_slots: int | str = "auto"  # silos of one host computing at once: auto (one per core when they outnumber
+    # the cores, dfl.slots), 0 = no limit, or a count
+
+    def __post_init__(self) -> None:
+        value = self.compute_slots
+        if value != "auto" and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+            raise DflError(f"runtime.compute_slots must be auto or an integer >= 0, got {self.compute_slots!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     topology: TopologyConfig = field(default_factory=TopologyConfig)
     links: LinksConfig = field(default_factory=LinksConfig)
@@ -270,6 +283,7 @@ class Config:
     comm: CommConfig = field(default_factory=CommConfig)
     sfl: SflConfig = field(default_factory=SflConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
         if self.train.dp.enabled and self.model.norm != "group":

@@ -215,10 +215,11 @@ class RoundResult:
     bytes_sent: int
     bytes_received: int
     rejected: int
+    slot_wait_s: float = 0.0  # waiting for a compute slot before the local steps (dfl.slots)
 
 
 def run(trainer: LocalTrainer, mixer, links, *, local_steps: int, start_round: int, rounds: int,
-        after_round: Callable[[RoundResult], None]) -> None:
+        after_round: Callable[[RoundResult], None], slots=None) -> None:
     """Train rounds ``start_round .. rounds-1`` of DPASGD.
 
     Args:
@@ -229,15 +230,21 @@ def run(trainer: LocalTrainer, mixer, links, *, local_steps: int, start_round: i
         start_round: First round to run (after a resume, the one after the checkpoint).
         rounds: Total rounds of the run.
         after_round: Called after each round (metrics, evaluation, checkpoints).
+        slots: The host's :class:`dfl.slots.ComputeSlots`, held for the local steps only; None: none.
     """
     for r in range(start_round, rounds):
-        links.begin_compute()
-        trainer.begin_round()
-        losses = [trainer.step() for _ in range(local_steps)]
-        compute_s, compute_wall_s = links.end_compute(local_steps)
+        slot_wait_s = slots.acquire() if slots is not None else 0.0
+        try:
+            links.begin_compute()
+            trainer.begin_round()
+            losses = [trainer.step() for _ in range(local_steps)]
+            compute_s, compute_wall_s = links.end_compute(local_steps)
+        finally:
+            if slots is not None:
+                slots.release()
 
         stats = mixer.mix_(r, last=r == rounds - 1)
         trainer.end_round()
 
         after_round(RoundResult(r, float(np.mean(losses)), compute_s, compute_wall_s, stats.wait_s, stats.link_s,
-                                stats.bytes_sent, stats.bytes_received, stats.rejected))
+                                stats.bytes_sent, stats.bytes_received, stats.rejected, slot_wait_s))

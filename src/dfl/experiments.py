@@ -89,7 +89,7 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
         n = topology.load(cfg.topology.name).num_silos + (1 if method == "sfl" else 0)
         module = "dfl.sfl" if method == "sfl" else "dfl.silo"
         # a cell is recomputed whole when it is not done, so whatever an earlier attempt left goes
-        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n),
+        cmd = [sys.executable, "-m", "dfl.torchrun", "--standalone", "--nproc-per-node", str(n),
                "-m", module, "--config", str(cfg_path), "--overwrite"]
     with open(run_dir / "log.txt", "w") as logf:
         code = subprocess.call(cmd, stdout=logf, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})

@@ -81,6 +81,22 @@ def read_exit_records(run_dir: str | os.PathLike) -> dict[str, dict]:
     return records
 
 
+def name_process(name: str) -> None:
+    """Set this process's name as ``ps``, ``top`` and psutil show it (``silo_03``, ``server``; Linux only).
+
+    Processes forked by :mod:`dfl.torchrun` share their fork server's command line, so this name is what
+    tells them apart; the threads the process starts afterwards (gloo's) take it too.
+    """
+    if sys.platform != "linux":
+        return
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def setup_logging(rank: int | None = None, level: int = logging.INFO) -> None:
     """Log lines prefixed with the silo rank, to stderr."""
     prefix = f"[silo {rank:02d}] " if rank is not None else ""

@@ -39,7 +39,7 @@ from dfl.evaluate import federated_average, predict, recalibrate_batchnorm, scor
 from dfl.flat import FlatMessage, flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
-from dfl.runlog import JsonlSink, setup_logging
+from dfl.runlog import JsonlSink, name_process, setup_logging
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.silo import init_process_group, resolve_config, set_exit_record, write_summary
 from dfl.silodata import capped_test, prepare_data, silo_frames
@@ -291,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
         raise DflError("dfl.sfl runs under torchrun: torchrun --standalone --nproc-per-node N+1 -m dfl.sfl --config F")
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     setup_logging(rank)
+    name_process("server" if rank == 0 else f"silo_{rank - 1:02d}")
     audit.install_from_env("server" if rank == 0 else f"silo_{rank - 1:02d}")
     torch.set_num_threads(1)
     cfg = resolve_config(args)
@@ -303,7 +304,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    from dfl.silo import entry
+def entry() -> None:
+    """The server's and clients' process entry: :func:`main` with dfl.silo's one-line errors and exit records."""
+    from dfl.silo import entry as run
 
-    entry(main)
+    run(main)
+
+
+if __name__ == "__main__":
+    entry()

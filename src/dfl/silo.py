@@ -57,6 +57,11 @@ class _ImportClock:
         self.cpu_s: dict[str, float] = {}  # the same in this process's CPU time (wall time includes waiting for a core)
         self.done_at: dict[str, float] = {}  # Unix time each finished: before the first round or after
 
+    def forget(self) -> None:
+        """Drop what was timed so far (in a process forked after those imports, they were its parent's)."""
+        for times in (self.seconds, self.cpu_s, self.done_at):
+            times.clear()
+
     def find_spec(self, name, path=None, target=None):
         if name not in self.WATCH or name in self.seconds:
             return None
@@ -108,7 +113,7 @@ import psutil
 import torch
 import torch.distributed as dist
 
-from dfl import audit, checkpoint, config, mixing, overlay, rundir, tensorboard, topology
+from dfl import audit, checkpoint, config, mixing, overlay, rundir, slots, tensorboard, topology
 from dfl.comm import Mixer, PeerFailure, build_overlay, gloo_reason
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
@@ -118,7 +123,7 @@ from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
-from dfl.runlog import JsonlSink, exit_record_path, setup_logging, write_exit_record
+from dfl.runlog import JsonlSink, exit_record_path, name_process, setup_logging, write_exit_record
 from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames
 
 gc.freeze()
@@ -200,6 +205,12 @@ class Silo:
         # Collectives (evaluation, barriers) get their own group, apart from the exchange.
         self.group = dist.new_group(backend="gloo", timeout=timedelta(seconds=max(120.0, cfg.comm.timeout_s)))
         _mark("second_group")
+        # The host's compute slots (dfl.slots): its first silo makes the semaphore before the barrier below,
+        # the others open it after, and the first removes its name once every silo holds it (in train()).
+        n_slots, slot_name, self.first_on_host = slots.plan(cfg.runtime.compute_slots, cfg.output.dir, world)
+        self.slots = None
+        if n_slots and self.first_on_host:
+            self.slots = slots.open_slots(slot_name, n_slots, create=True, timeout_s=cfg.comm.timeout_s)
         if rank == 0:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             self.lock = rundir.claim(self.run_dir)
@@ -210,6 +221,11 @@ class Silo:
                 config.dump(cfg, self.run_dir / "config.yaml")
         dist.barrier(group=self.group)
         _mark("data_prepared")  # by rank 0; the others waited for it
+        if n_slots and not self.first_on_host:
+            self.slots = slots.open_slots(slot_name, n_slots, create=False, timeout_s=cfg.comm.timeout_s)
+        if rank == 0 and n_slots:
+            log.info("compute slots: %d silos of this host run their local steps at once (runtime.compute_slots)",
+                     n_slots)
         self.frames, train_all, parts = silo_frames(cfg, rank, world, topo.labels)
         # Every silo scores its own model (local protocol) and its own domain (per-silo protocol).
         self.local_data = is_local(cfg)
@@ -378,13 +394,18 @@ class Silo:
         self.memory_first = memory_mb()  # before the barrier, so reading it delays no clock
         dist.barrier(group=self.group)  # start both clocks together, after every silo's set-up
         self.links.wall_origin = time.monotonic()
+        if self.slots is not None and self.first_on_host:
+            self.slots.unlink()  # every silo of the host holds it now
         _mark("first_round")
         self.startup_s = time.time() - psutil.Process().create_time()
         if self.start_round < self.cfg.train.rounds:
             run(self.trainer, self.mixer, self.links, local_steps=self.cfg.train.local_steps,
-                start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round)
+                start_round=self.start_round, rounds=self.cfg.train.rounds, after_round=self.after_round,
+                slots=self.slots)
         else:  # resumed after the final round: evaluate what the checkpoints hold
             self.evaluate(self.cfg.train.rounds - 1, {"wall_s": self.links.wall_s(), "emulated_s": self.links.virtual_s})
+        if self.slots is not None:
+            self.slots.close()
         if self.cfg.model.norm == "local":
             self.save_deployed()
         self.tb.close()
@@ -436,13 +457,26 @@ def memory_mb() -> dict[str, float]:
     return {k: getattr(info, k) / 2**20 for k in ("uss", "pss", "rss")}
 
 
+def preloaded() -> dict[str, float] | None:
+    """``{"wall_s", "cpu_s"}`` of the launcher's imports if :mod:`dfl.torchrun` forked this process, else None.
+
+    The launcher sets ``DFL_PRELOAD_S`` for the processes it forks, and only for them.
+    """
+    value = os.environ.get("DFL_PRELOAD_S")
+    if value is None:
+        return None
+    wall, cpu = (float(v) for v in value.split(","))
+    return {"wall_s": wall, "cpu_s": cpu}
+
+
 def write_process_report(path: Path, startup_s: float, memory_first: dict | None = None) -> None:
     """Start-up time (process start to first round) and its phases, import times, and memory of this process.
 
     ``phases`` are Unix times, ``cpu_s`` this process's CPU seconds at each (``process_start`` is psutil's
     create time, CPU 0); ``imports_s`` the inclusive import time of torch, cv2, matplotlib and torch._dynamo where
     imported at all, ``imports_cpu_s`` the same in CPU seconds, ``imports_at`` when each finished; ``memory_mb``
-    USS/PSS/RSS at the first round and now, at the end.
+    USS/PSS/RSS at the first round and now, at the end; ``preloaded`` (forked by :mod:`dfl.torchrun`): the wall and
+    CPU seconds the launcher spent importing, once for every silo (its imports are then not this process's).
     """
     import resource
 
@@ -452,7 +486,7 @@ def write_process_report(path: Path, startup_s: float, memory_first: dict | None
               "phases": {k: t for k, (t, _) in phases.items()}, "cpu_s": {k: c for k, (_, c) in phases.items()},
               "imports_s": dict(_IMPORTS.seconds), "imports_cpu_s": dict(_IMPORTS.cpu_s),
               "imports_at": dict(_IMPORTS.done_at),
-              "memory_mb": {"first_round": memory_first, "end": memory_mb()}}
+              "memory_mb": {"first_round": memory_first, "end": memory_mb()}, "preloaded": preloaded()}
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(report))
     os.replace(tmp, path)
@@ -544,6 +578,10 @@ def main(argv: list[str] | None = None) -> int:
         raise DflError("dfl.silo runs under torchrun: torchrun --standalone --nproc-per-node N -m dfl.silo --config F")
     rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
     setup_logging(rank)
+    name_process(f"silo_{rank:02d}")
+    if preloaded() is not None:  # forked after the launcher's imports: those (and its marks) are not this process's
+        _IMPORTS.forget()
+        _PHASES["module_start"] = _PHASES["imports_done"] = (time.time(), time.process_time())
     audit.install_from_env(f"silo_{rank:02d}")  # DFL_AUDIT=DIR: every file opened and every byte sent, recorded
     torch.set_num_threads(1)  # many silos share few cores
     keep_dynamo_unimported()

@@ -12,7 +12,8 @@ TensorBoard. Each writer is one TensorBoard run, one folder:
     that silo's rows, step = round: ``loss``; the round's time split as
     ``dfl.plot`` draws it, ``round_time/compute_wall_s``, ``round_time/link_s``
     (emulated transit) and ``round_time/neighbour_wait_s`` (waiting beyond
-    it), plus ``round_time/compute_cpu_s``; ``traffic/bytes_sent``,
+    it), plus ``round_time/compute_cpu_s`` and ``round_time/slot_wait_s``
+    (waiting for a compute slot, :mod:`dfl.slots`); ``traffic/bytes_sent``,
     ``traffic/bytes_received``, ``traffic/rejected``; ``clock/wall_s``,
     ``clock/emulated_s``; ``privacy/epsilon`` under DP-SGD.
 ``federation`` (rank 0)
@@ -47,7 +48,8 @@ EVENT_PREFIX = "events.out.tfevents."
 
 # (tag, JSONL key) of a silo row; neighbour_wait_s is derived (wait_s counts the link emulation too)
 SILO_TAGS = (("loss", "loss"), ("round_time/compute_wall_s", "compute_wall_s"), ("round_time/link_s", "link_s"),
-             ("round_time/compute_cpu_s", "compute_s"), ("traffic/bytes_sent", "bytes_sent"),
+             ("round_time/compute_cpu_s", "compute_s"), ("round_time/slot_wait_s", "slot_wait_s"),
+             ("traffic/bytes_sent", "bytes_sent"),
              ("traffic/bytes_received", "bytes_received"), ("traffic/rejected", "rejected"),
              ("clock/wall_s", "wall_s"), ("clock/emulated_s", "emulated_s"), ("privacy/epsilon", "epsilon"))
 # the metrics of an evaluation row, written against rounds and against emulated time

@@ -43,8 +43,10 @@ def test_killed_run_resumes_to_the_same_parameters(synth4, uninterrupted, tmp_pa
     run_dir = tmp_path / "run"
     killed = torchrun(4, *square_args(synth4, run_dir), env={"DFL_FAULT": "kill:2:4"})
     assert killed.returncode != 0
-    # torchrun tears the group down at once; a neighbour that noticed first names the dead silo
-    assert "lost silo 2 (C)" in killed.stderr or "Signal 9 (SIGKILL)" in killed.stderr
+    # torchrun tears the group down at once; a neighbour that noticed first names the dead silo, and dfl.torchrun
+    # lists every process's exit: silo 2's is SIGKILL's
+    assert "lost silo 2 (C)" in killed.stderr or "Signal 9 (SIGKILL)" in killed.stderr \
+        or re.search(r"^dfl\.torchrun: rank 2 \(pid \d+\) exitcode -9$", killed.stderr, re.M), errors(killed)
     resumed = torchrun(4, "--resume", str(run_dir))
     assert resumed.returncode == 0, errors(resumed)
     found = re.search(r"resuming \S+ after round (\d+)", resumed.stderr)

@@ -18,13 +18,16 @@ from dfl.runlog import read_jsonl
 BASE_CONFIG = assets.path("launch", "demo.yaml")
 
 
-def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl", config: Path | None = None) -> float:
+def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl", config: Path | None = None,
+               fork: bool = True) -> float:
     """Train one federation on this machine (``dfl.silo``, or ``dfl.sfl`` with a server) and
     return the seconds the whole launch took. ``sets`` are overrides of ``config``
-    (default :data:`BASE_CONFIG`)."""
+    (default :data:`BASE_CONFIG`); ``fork``: silos forked by :mod:`dfl.torchrun` as ``dfl run``
+    starts them, else plain torchrun (a fresh interpreter each)."""
     n = topology.load(topo_name).num_silos + (1 if method == "sfl" else 0)
     module = "dfl.sfl" if method == "sfl" else "dfl.silo"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", str(n), "-m", module,
+    launcher = "dfl.torchrun" if fork else "torch.distributed.run"
+    cmd = [sys.executable, "-m", launcher, "--standalone", "--nproc-per-node", str(n), "-m", module,
            "--config", str(config or BASE_CONFIG), "--overwrite"]  # a benchmark rerun replaces its own earlier run
     for k, v in {"topology.name": topo_name, "output.dir": str(run_dir), "output.log_every": 0, **sets}.items():
         cmd += ["--set", f"{k}={v}"]

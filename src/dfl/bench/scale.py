@@ -1,10 +1,13 @@
 """Scale: start-up time, its phases, and what each silo really holds in memory, at growing silo counts.
 
-    python -m dfl.bench.scale --topologies gaia,nws,geant [--rounds 5] [--input-size 32] [--out bench/scale.json]
+    python -m dfl.bench.scale --topologies gaia,nws,geant [--launch fork,exec] [--rounds 5] [--out bench/scale.json]
 
-Runs one short federation per topology (DroNet on tiny synthetic frames, one
-process per silo, all on this machine) and reads each silo's process report
-(``silos/silo_NN.process.json``, see ``dfl.silo.write_process_report``):
+Runs one short federation per topology and launch (DroNet on tiny synthetic
+frames, one process per silo, all on this machine) and reads each silo's
+process report (``silos/silo_NN.process.json``, see ``dfl.silo.write_process_report``).
+Launches: ``fork``, the silos forked by :mod:`dfl.torchrun` from a launcher that
+imported torch and dfl once (what ``dfl run`` does), and ``exec``, plain torchrun
+starting a fresh interpreter per silo. Reported:
 
 - start-up, launch to the first round, broken into phases (torchrun's own
   start, interpreter, imports, config, rendezvous, model and overlay, the
@@ -43,7 +46,7 @@ from dfl.errors import DflError, run_cli
 
 #: Start-up phases, ``(label, from, to)`` between the process report's phase marks (``launch`` is the benchmark's).
 PHASES = (
-    ("launcher (torchrun)", "launch", "process_start"),
+    ("launcher (torchrun; fork: and its imports)", "launch", "process_start"),
     ("interpreter", "process_start", "module_start"),
     ("imports", "module_start", "imports_done"),
     ("config", "imports_done", "config"),
@@ -140,7 +143,7 @@ def memory_summary(reports: list[dict], total_mb: float, reserve_mb: float) -> d
 
 
 def run_scale(topo_name: str, *, rounds: int, input_size: int, data_dir: Path, run_dir: Path,
-              reserve_mb: float = 2048.0, min_free_mb: float = 2048.0) -> dict:
+              reserve_mb: float = 2048.0, min_free_mb: float = 2048.0, launch: str = "fork") -> dict:
     n = topology.load(topo_name).num_silos
     sets = {"topology.overlay": "ring", "links.mode": "none", "model.name": "dronet",
             **synth_sets(data_dir / f"synth-{input_size}-{n}", input_size=input_size, frames=16, test_frames=32),
@@ -149,7 +152,7 @@ def run_scale(topo_name: str, *, rounds: int, input_size: int, data_dir: Path, r
     launched = time.time()
     with MemoryWatch(min_free_mb) as watch:
         try:
-            seconds = federation(topo_name, sets, run_dir)
+            seconds = federation(topo_name, sets, run_dir, fork=launch == "fork")
         except DflError:
             if watch.tripped:
                 raise DflError(f"{topo_name}: stopped, the machine's available memory fell below "
@@ -159,7 +162,8 @@ def run_scale(topo_name: str, *, rounds: int, input_size: int, data_dir: Path, r
     startup = np.array([r["startup_s"] for r in reports])
     rss = np.array([r["peak_rss_mb"] for r in reports])
     first = max(r["phases"]["first_round"] for r in reports)
-    return {"topology": topo_name, "silos": n, "total_s": seconds, "startup_max_s": float(startup.max()),
+    return {"topology": topo_name, "silos": n, "launch": launch, "preloaded": reports[0].get("preloaded"),
+            "total_s": seconds, "startup_max_s": float(startup.max()),
             "startup_mean_s": float(startup.mean()), "startup_per_silo_s": float(startup.max() / n),
             "rss_mean_mb": float(rss.mean()), "rss_max_mb": float(rss.max()), "rss_total_mb": float(rss.sum()),
             "launch_to_first_round_s": first - launched, "phases": breakdown(reports, launched),
@@ -170,18 +174,24 @@ def run_scale(topo_name: str, *, rounds: int, input_size: int, data_dir: Path, r
 
 def format_table(rows: list[dict]) -> str:
     """Start-up (process start to first round) and peak RSS: the table every result file has."""
-    lines = ["| topology | silos | start-up max (s) | start-up / silo (s) | peak RSS per silo (MB, mean / max) "
-             "| total RSS (GB) | whole run (s) |", "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| topology | silos | launch | start-up max (s) | start-up / silo (s) | peak RSS per silo (MB, mean / max) "
+             "| total RSS (GB) | whole run (s) |", "|---|---:|---|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['topology']} | {r['silos']} | {r['startup_max_s']:.1f} | {r['startup_per_silo_s']:.2f} | "
+        lines.append(f"| {r['topology']} | {r['silos']} | {launch_of(r)} | {r['startup_max_s']:.1f} | "
+                     f"{r['startup_per_silo_s']:.2f} | "
                      f"{r['rss_mean_mb']:.0f} / {r['rss_max_mb']:.0f} | {r['rss_total_mb'] / 1024:.1f} | "
                      f"{r['total_s']:.0f} |")
     return "\n".join(lines)
 
 
+def launch_of(row: dict) -> str:
+    """How a row's silos were started (result files from before the forking launcher: exec)."""
+    return row.get("launch", "exec")
+
+
 def format_breakdown(rows: list[dict]) -> str:
     """Launch to first round, phase by phase: ``median / slowest (CPU median)`` seconds per topology."""
-    head = " | ".join(f"{r['topology']} ({r['silos']})" for r in rows)
+    head = " | ".join(f"{r['topology']} ({r['silos']}, {launch_of(r)})" for r in rows)
     lines = [f"| phase: wall s median / slowest (CPU s median) | {head} |", "|---" + "|---:" * len(rows) + "|"]
     for label, _, _ in PHASES:
         cells = [r["phases"][label] for r in rows]
@@ -189,6 +199,9 @@ def format_breakdown(rows: list[dict]) -> str:
                                                    for c in cells) + " |")
     lines.append("| **launch to first round** | " + " | ".join(f"**{r['launch_to_first_round_s']:.1f}**"
                                                            for r in rows) + " |")
+    lines.append("| imports in the launcher, once (fork) | " + " | ".join(
+        f"{r['preloaded']['wall_s']:.2f} s ({r['preloaded']['cpu_s']:.2f} s CPU)" if r.get("preloaded") else "-"
+        for r in rows) + " |")
     for name in WATCHED:
         cells = []
         for r in rows:
@@ -202,13 +215,14 @@ def format_breakdown(rows: list[dict]) -> str:
 
 def format_memory(rows: list[dict]) -> str:
     """USS / PSS / RSS per silo, the sum of PSS, the shared part and how many silos fit this machine."""
-    lines = ["| topology | silos | USS / PSS / RSS per silo at first round (MB, mean) | same at the end | "
+    lines = ["| topology | silos | launch | USS / PSS / RSS per silo at first round (MB, mean) | same at the end | "
              "Σ PSS (GB, end) | shared (MB) | available memory drop (GB) | silos that fit |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         m = r["memory"]
         at = [" / ".join(f"{m[f'{k}_{w}_mean_mb']:.0f}" for k in ("uss", "pss", "rss")) for w in ("first_round", "end")]
-        lines.append(f"| {r['topology']} | {r['silos']} | {at[0]} | {at[1]} | {m['pss_end_total_mb'] / 1024:.2f} | "
+        lines.append(f"| {r['topology']} | {r['silos']} | {launch_of(r)} | {at[0]} | {at[1]} | "
+                     f"{m['pss_end_total_mb'] / 1024:.2f} | "
                      f"{m['shared_mb']:.0f} | {(r['available_before_mb'] - r['available_lowest_mb']) / 1024:.2f} | "
                      f"{m['silos_fit']} |")
     m = rows[-1]["memory"]
@@ -240,15 +254,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-free-gb", type=float, default=2.0,
                         help="stop a federation when the machine's available memory falls below this, and keep "
                              "as much in reserve when projecting how many silos fit (default %(default)s)")
+    parser.add_argument("--launch", default="fork,exec",
+                        help="comma-separated: fork (dfl.torchrun, as dfl run starts silos), exec (plain torchrun, "
+                             "a fresh interpreter per silo); one federation per topology and launch "
+                             "(default %(default)s)")
     parser.add_argument("--out", type=Path, help="also write the result rows as JSON to this file")
     args = parser.parse_args(argv)
+    launches = [w.strip() for w in args.launch.split(",") if w.strip()]
+    if not launches or any(w not in ("fork", "exec") for w in launches):
+        raise DflError(f"--launch {args.launch!r}: give fork, exec or both (fork,exec)")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.topologies.split(","):
-            rows.append(run_scale(name, rounds=args.rounds, input_size=args.input_size, data_dir=Path(tmp),
-                                  run_dir=Path(tmp) / f"run-{name}", reserve_mb=args.min_free_gb * 1024,
-                                  min_free_mb=args.min_free_gb * 1024))
-            print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+            for launch in launches:
+                rows.append(run_scale(name, rounds=args.rounds, input_size=args.input_size, data_dir=Path(tmp),
+                                      run_dir=Path(tmp) / f"run-{name}-{launch}", reserve_mb=args.min_free_gb * 1024,
+                                      min_free_mb=args.min_free_gb * 1024, launch=launch))
+                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
     report(rows, format_rows, f"DroNet {args.input_size}x{args.input_size}, {args.rounds} rounds, links off",
            args.out)
     return 0

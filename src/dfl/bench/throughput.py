@@ -9,7 +9,8 @@ all processes together (start-up, warm-up and evaluation excluded):
 * the physical limit (:func:`physical_limit`): as many processes as cores, one thread each, every one stepping
   its own model alone (no exchange, nothing to wait for), started together for a fixed time, their rates summed;
 * the same with one process per silo: what sharing the cores between that many processes costs by itself;
-* dfl's federation with links off (:func:`multiprocess`), from the silos' own wall clocks;
+* dfl's federation with links off (:func:`multiprocess`), from the silos' own wall clocks, with its default
+  compute slots (:mod:`dfl.slots`: one per core when the silos outnumber the cores) and again with them off;
 * the sequential simulation of the reference studies (:func:`simulate`): step silo 0, step silo 1, ..., then
   ``X <- A X``, in one process with torch's default thread count, as such a script would run.
 
@@ -36,6 +37,7 @@ import multiprocessing as mp
 import os
 import platform
 import queue
+import re
 import resource
 import tempfile
 import threading
@@ -47,7 +49,7 @@ import numpy as np
 import psutil
 import torch
 
-from dfl import delay, mixing, overlay, topology
+from dfl import delay, mixing, overlay, slots, topology
 from dfl.bench.common import column, federation, silo_rows, synth_sets
 from dfl.data import Frames, load_frames, partition
 from dfl.dpasgd import LocalTrainer
@@ -335,9 +337,9 @@ class Probe:
             if p.pid in {q.pid for q in self._procs.values()}:
                 continue
             with contextlib.suppress(psutil.Error):
-                rank = p.environ().get("RANK") if "dfl.silo" in p.cmdline() else None
-                if rank is not None:  # a silo, not torchrun (whose command line names dfl.silo too)
-                    self._procs[int(rank)] = p
+                match = re.fullmatch(r"silo_(\d+)", p.name())  # the name each silo gives itself
+                if match:  # a silo, not torchrun or the launcher
+                    self._procs[int(match.group(1))] = p
         return self._procs
 
     def _run(self) -> None:
@@ -380,9 +382,9 @@ def read_proc_stat() -> dict:
 
 def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, input_size: int, rounds: int,
                  batch_size: int, frames: int, run_dir: Path, norm: str = "group",
-                 warmup_rounds: int = 0) -> tuple[float, list[list[dict]], Probe]:
+                 warmup_rounds: int = 0, compute_slots: int | str = "auto") -> tuple[float, list[list[dict]], Probe]:
     """Samples per second of the real federation (training time only, from the silos' wall clocks), its
-    per-round rows and the :class:`Probe` that watched it.
+    per-round rows and the :class:`Probe` that watched it; ``compute_slots`` is ``runtime.compute_slots``.
 
     Rounds from ``warmup_rounds`` on are timed: from the earliest silo's end of round ``warmup_rounds - 1``
     (the start of training with none) to the latest silo's end of the last round.
@@ -390,7 +392,7 @@ def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, in
     sets = {"topology.overlay": design, "links.mode": "none", "model.name": model_name, "model.norm": norm,
             **synth_sets(data, input_size=input_size, frames=frames, test_frames=32),
             "train.rounds": rounds, "train.local_steps": 1, "train.batch_size": batch_size, "eval.every": rounds,
-            "checkpoint.every": 0}
+            "checkpoint.every": 0, "runtime.compute_slots": compute_slots}
     with Probe() as probe:
         federation(topo_name, sets, run_dir)
     rows = silo_rows(run_dir)
@@ -401,17 +403,19 @@ def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, in
 
 def time_split(rows: list[list[dict]], warmup_rounds: int) -> dict:
     """Each silo's wall time over the timed rounds, as shares: computing on a core (its CPU time), computing
-    but waiting for a core, waiting for its neighbours' messages (``wait_s``), and the rest of the round
-    (averaging, the metrics row); as mean, min and max over silos, plus the mean CPU ms per local step (one a
-    round, as :func:`multiprocess` sets)."""
+    but waiting for a core, waiting for a compute slot (``slot_wait_s``, :mod:`dfl.slots`), waiting for its
+    neighbours' messages (``wait_s``), and the rest of the round (averaging, the metrics row); as mean, min and
+    max over silos, plus the mean CPU ms per local step (one a round, as :func:`multiprocess` sets)."""
     wall = column(rows, "wall_s")
     round_s = np.diff(wall, axis=1, prepend=0.0)[:, warmup_rounds:]
     cpu = column(rows, "compute_s")[:, warmup_rounds:]
     compute = column(rows, "compute_wall_s")[:, warmup_rounds:]
     wait = column(rows, "wait_s")[:, warmup_rounds:]
+    slot = np.array([[r.get("slot_wait_s", 0.0) for r in silo] for silo in rows])[:, warmup_rounds:]
     total = round_s.sum(axis=1)
     parts = {"compute_on_core": cpu.sum(axis=1), "compute_waiting_for_core": (compute - cpu).sum(axis=1),
-             "waiting_for_neighbours": wait.sum(axis=1), "other": (round_s - compute - wait).sum(axis=1)}
+             "waiting_for_compute_slot": slot.sum(axis=1), "waiting_for_neighbours": wait.sum(axis=1),
+             "other": (round_s - compute - slot - wait).sum(axis=1)}
     shares = {k: v / total for k, v in parts.items()}
     return {"shares": {k: {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max())}
                        for k, v in shares.items()},
@@ -450,11 +454,17 @@ def format_report(row: dict) -> str:
              f"| physical limit: each process steps alone, one per core | {cores} | {lim['samples_per_s']:.0f} |"]
     if over:
         lines.append(f"| each process steps alone, one per silo (cores shared) | {n} | {over['samples_per_s']:.0f} |")
-    lines += [f"| dfl, one process per silo | {n} | {row['dfl_samples_per_s']:.0f} |",
+    slots_on = f"{row['compute_slots']} compute slots" if row.get("compute_slots") else "compute slots off"
+    lines += [f"| dfl, one process per silo ({slots_on}) | {n} | {row['dfl_samples_per_s']:.0f} |"]
+    if row.get("dfl_slots_off_samples_per_s"):
+        lines.append(f"| dfl, one process per silo (compute slots off) | {n} | {row['dfl_slots_off_samples_per_s']:.0f} |")
+    lines += [
               f"| one-process simulation ({row['simulation_threads']} threads) | 1 | "
               f"{row['simulation_samples_per_s']:.0f} |", "",
               f"ratio dfl / limit: {row['ratio_to_limit']:.2f} (target {TARGET})",
               f"ratio dfl / simulation: {row['ratio']:.2f}"]
+    if row.get("dfl_slots_off_samples_per_s"):
+        lines.append(f"ratio dfl with compute slots off / limit: {row['ratio_slots_off_to_limit']:.2f}")
     if over:
         lines.append(f"cores shared by {n} processes alone / limit: {over['samples_per_s'] / lim['samples_per_s']:.2f}"
                      f"; dfl / that: {row['dfl_samples_per_s'] / over['samples_per_s']:.2f}")
@@ -536,6 +546,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="time slice in ms that the scheduler gives every process of the run (Linux 6.12+; "
                              "0.1 to 100), so fewer switches between the many processes on few cores; 0 keeps the "
                              "kernel's (default %(default)s)")
+    parser.add_argument("--no-slots-off", action="store_true",
+                        help="skip the second federation with runtime.compute_slots 0 (the semaphore off)")
     parser.add_argument("--out", type=Path, help="also write the result row as JSON to this file")
     args = parser.parse_args(argv)
     if not 0 <= args.warmup_rounds < args.rounds:
@@ -572,6 +584,11 @@ def run(args: argparse.Namespace) -> dict:
         limit = physical_limit(args.model, data, processes=args.cores, silos=n, seconds=args.limit_s, **common)
         per_silo = None if args.no_per_silo_limit else physical_limit(args.model, data, processes=n, silos=n,
                                                                       seconds=args.limit_s, **common)
+        off_rate = None
+        if not args.no_slots_off and slots.resolve("auto", n):  # the same federation without the semaphore
+            off_rate, _, _ = multiprocess(args.topology, args.design, args.model, data, rounds=args.rounds,
+                                          frames=args.frames, run_dir=Path(tmp) / "run-slots-off",
+                                          warmup_rounds=args.warmup_rounds, compute_slots=0, **common)
         sim, threads = in_child(simulate, args.topology, args.design, args.model, data, rounds=args.rounds,
                                 warmup_rounds=args.warmup_rounds, **common)
     split = time_split(rows, args.warmup_rounds)
@@ -579,7 +596,9 @@ def run(args: argparse.Namespace) -> dict:
             "input_size": args.input_size, "batch_size": args.batch_size, "rounds": args.rounds,
             "warmup_rounds": args.warmup_rounds, "cores": os.cpu_count(), "slice_ms": slice_ms,
             "glibc_tunables": env.get("GLIBC_TUNABLES"), "simulation_threads": threads, "simulation_samples_per_s": sim,
-            "dfl_samples_per_s": mp_rate, "ratio": mp_rate / sim,
+            "dfl_samples_per_s": mp_rate, "ratio": mp_rate / sim, "compute_slots": slots.resolve("auto", n),
+            "dfl_slots_off_samples_per_s": off_rate,
+            "ratio_slots_off_to_limit": off_rate / limit["samples_per_s"] if off_rate else None,
             "limit_samples_per_s": limit["samples_per_s"], "ratio_to_limit": mp_rate / limit["samples_per_s"],
             "limit": limit, "limit_per_silo": per_silo, "split": split,
             "core_account": core_account(rows, probe, split, args.warmup_rounds, os.cpu_count())}
