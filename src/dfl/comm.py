@@ -39,7 +39,7 @@ import networkx as nx
 import torch
 import torch.distributed as dist
 
-from dfl import overlay
+from dfl import multigraph, overlay
 from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
 from dfl.delay import DelayParams
 from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name
@@ -301,7 +301,7 @@ class Mixer:
     def _send_now(self, round: int) -> dict[int, dist.Work]:
         """This round's messages: every out-edge used every round, and every out-edge in round 0."""
         virtual_s, wall_s = self.links.send_stamp()
-        now = {every: group for every, group in self._groups.items() if every == 1 or round == 0}
+        now = {every: group for every, group in self._groups.items() if not multigraph.pipelined(every, round)}
         if self.compression == "none":  # the live buffer, sealed once for every group
             if now:
                 self._seal(self.message, round, virtual_s, wall_s)
@@ -317,9 +317,9 @@ class Mixer:
     def _send_ahead(self, round: int) -> None:
         """After mixing in a strong round of a pipelined group: post the mixed parameters for its next strong round."""
         for every, group in self._groups.items():
-            due = round + every
-            if every == 1 or round % every or not self._within(due):
+            if not multigraph.sends_ahead(every, round, self.rounds):
                 continue
+            due = round + every
             box = self._outbox[every]
             if self.compression == "none":
                 box.payload.copy_(self.message.payload)

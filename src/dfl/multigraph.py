@@ -95,6 +95,16 @@ def pipelined(n: int, k: int) -> bool:
     return n > 1 and k > 0
 
 
+def sends_ahead(n: int, k: int, rounds: int | None) -> bool:
+    """Whether a silo posts, after mixing in round k, the message an out-edge of multiplicity n delivers in
+    round k + n: a pipelined edge's strong rounds, unless k + n is beyond the run's ``rounds`` (None: no end).
+
+    With :func:`strong` and :func:`pipelined` this is the whole schedule; :func:`clock`, the runtime's
+    ``Mixer`` and the one-process ``Exchange`` all follow it through these three functions.
+    """
+    return n > 1 and strong(n, k) and (rounds is None or k + n < rounds)
+
+
 def isolated(overlay: nx.DiGraph, state: int) -> list[int]:
     """Silos with no strong edge in or out in ``state``: they skip communication that round."""
     n = multiplicities(overlay)

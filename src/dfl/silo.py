@@ -190,8 +190,8 @@ class Silo:
 
         self.overlay = build_overlay(cfg, topo, self.message.payload.numel())
         # DPASGD follows the max-plus recursion on every design (the star too): Karp's cycle time, or the
-        # multigraph's mean round time
-        self.cycle_ms = overlay.dpasgd_round_ms(self.overlay)
+        # multigraph's mean round time (a 1,600-round recursion); only rank 0 reports it (log line, summary)
+        self.cycle_ms = overlay.dpasgd_round_ms(self.overlay) if rank == 0 else None
         self.view = mixing.OverlayView.for_rank(self.overlay, mixing.consensus_matrix(self.overlay), rank)
         self.identity = {"model": cfg.model.name, "num_parameters": count_parameters(self.model),
                          "topology": topo.name, "overlay": cfg.topology.overlay, "num_silos": world,

@@ -157,11 +157,11 @@ class Exchange:
         msgs = self.messages
         if lossy:  # this round's messages: groups used every round, and every group in round 0
             for (j, n), wire in self.wire.items():
-                if n == 1 or r == 0:
+                if not multigraph.pipelined(n, r):
                     self.public[(j, n)].send_(msgs[j].payload, wire, keyframe=is_keyframe(r))
         mixed = []
         for i, view in enumerate(self.views):
-            due = [j for j in view.in_weights if r % view.every_in(j) == 0]
+            due = [j for j in view.in_weights if multigraph.strong(view.every_in(j), r)]
             own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in due)
             terms = []
             for j in due:
@@ -170,7 +170,7 @@ class Exchange:
                     self.estimate[(i, j)].receive_(self.wire[(j, n)], keyframe=is_keyframe(r))
                     value = self.estimate[(i, j)].value
                 else:
-                    value = msgs[j].payload if n == 1 or r == 0 else self.ahead[(j, n)]
+                    value = self.ahead[(j, n)] if multigraph.pipelined(n, r) else msgs[j].payload
                 terms.append((view.in_weights[j], value))
             out = msgs[i].payload.clone()
             mixing.average_into_(out, own, terms)
@@ -179,7 +179,7 @@ class Exchange:
             msg.payload.copy_(out)
         for j, groups in enumerate(self.groups):  # pipelined groups post their freshly mixed parameters
             for n in groups:
-                if n == 1 or r % n or r + n >= self.rounds:
+                if not multigraph.sends_ahead(n, r, self.rounds):
                     continue
                 if lossy:
                     self.public[(j, n)].send_(msgs[j].payload, self.wire[(j, n)], keyframe=is_keyframe(r + n))
