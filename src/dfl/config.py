@@ -262,8 +262,8 @@ class OutputConfig:
 class RuntimeConfig:
     """How the silo processes share their host; nothing here changes what they compute (not in the resume hash)."""
 
-    compute_slots: int | str = "auto"  # silos of one host computing at once: auto (one per core when they outnumber
-    # the cores, dfl.slots), 0 = no limit, or a count
+    compute_slots: int | str = 0  # silos of one host computing at once: 0 = no limit (the scheduler shares the cores),
+    # auto = one per core when they outnumber the cores (dfl.slots), or a count
 
     def __post_init__(self) -> None:
         value = self.compute_slots

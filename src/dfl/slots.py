@@ -2,14 +2,16 @@
 
 Eleven silo processes on two cores all want a core when a round starts. Left to
 the scheduler, each runs a few milliseconds, is switched out for another, and
-comes back to caches the others have filled: a FADNet 64x64 step costs about
-20% more CPU than alone. A host's silos therefore share a counting semaphore with
-one slot per core (``train.compute_slots``): a silo takes a slot for its local
+comes back to caches the others have filled. With ``runtime.compute_slots`` set
+(``auto``: one slot per core where the silos outnumber the cores, or a count),
+a host's silos share a counting semaphore: a silo takes a slot for its local
 steps and gives it back before it exchanges, so the steps that run, run alone on
 their core, and the others sleep until a slot is free. Only the order of the
 silos' compute changes; what each computes, and the emulated clock (which counts
 CPU time, or the configured Tc), do not. The time a silo waits for a slot is
-logged as ``slot_wait_s``.
+logged as ``slot_wait_s``. It is off by default (0): on the 2-core machine dfl is
+developed on it saved about 3% of CPU per FADNet step and gained no throughput
+(interleaved runs, README), the waits offsetting the saving.
 
 The semaphore is a POSIX named one (``sem_open``, glibc through ctypes), made by
 each host's first silo and opened by the others during set-up; once every silo

@@ -9,8 +9,8 @@ all processes together (start-up, warm-up and evaluation excluded):
 * the physical limit (:func:`physical_limit`): as many processes as cores, one thread each, every one stepping
   its own model alone (no exchange, nothing to wait for), started together for a fixed time, their rates summed;
 * the same with one process per silo: what sharing the cores between that many processes costs by itself;
-* dfl's federation with links off (:func:`multiprocess`), from the silos' own wall clocks, with its default
-  compute slots (:mod:`dfl.slots`: one per core when the silos outnumber the cores) and again with them off;
+* dfl's federation with links off (:func:`multiprocess`), from the silos' own wall clocks, and again with
+  compute slots (``runtime.compute_slots: auto``, :mod:`dfl.slots`: one per core, the silos taking turns);
 * the sequential simulation of the reference studies (:func:`simulate`): step silo 0, step silo 1, ..., then
   ``X <- A X``, in one process with torch's default thread count, as such a script would run.
 
@@ -382,7 +382,7 @@ def read_proc_stat() -> dict:
 
 def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, input_size: int, rounds: int,
                  batch_size: int, frames: int, run_dir: Path, norm: str = "group",
-                 warmup_rounds: int = 0, compute_slots: int | str = "auto") -> tuple[float, list[list[dict]], Probe]:
+                 warmup_rounds: int = 0, compute_slots: int | str = 0) -> tuple[float, list[list[dict]], Probe]:
     """Samples per second of the real federation (training time only, from the silos' wall clocks), its
     per-round rows and the :class:`Probe` that watched it; ``compute_slots`` is ``runtime.compute_slots``.
 
@@ -454,17 +454,17 @@ def format_report(row: dict) -> str:
              f"| physical limit: each process steps alone, one per core | {cores} | {lim['samples_per_s']:.0f} |"]
     if over:
         lines.append(f"| each process steps alone, one per silo (cores shared) | {n} | {over['samples_per_s']:.0f} |")
-    slots_on = f"{row['compute_slots']} compute slots" if row.get("compute_slots") else "compute slots off"
-    lines += [f"| dfl, one process per silo ({slots_on}) | {n} | {row['dfl_samples_per_s']:.0f} |"]
-    if row.get("dfl_slots_off_samples_per_s"):
-        lines.append(f"| dfl, one process per silo (compute slots off) | {n} | {row['dfl_slots_off_samples_per_s']:.0f} |")
+    lines += [f"| dfl, one process per silo | {n} | {row['dfl_samples_per_s']:.0f} |"]
+    if row.get("dfl_slots_samples_per_s"):
+        lines.append(f"| dfl, one process per silo, {row['compute_slots']} compute slots | {n} | "
+                     f"{row['dfl_slots_samples_per_s']:.0f} |")
     lines += [
               f"| one-process simulation ({row['simulation_threads']} threads) | 1 | "
               f"{row['simulation_samples_per_s']:.0f} |", "",
               f"ratio dfl / limit: {row['ratio_to_limit']:.2f} (target {TARGET})",
               f"ratio dfl / simulation: {row['ratio']:.2f}"]
-    if row.get("dfl_slots_off_samples_per_s"):
-        lines.append(f"ratio dfl with compute slots off / limit: {row['ratio_slots_off_to_limit']:.2f}")
+    if row.get("dfl_slots_samples_per_s"):
+        lines.append(f"ratio dfl with {row['compute_slots']} compute slots / limit: {row['ratio_slots_to_limit']:.2f}")
     if over:
         lines.append(f"cores shared by {n} processes alone / limit: {over['samples_per_s'] / lim['samples_per_s']:.2f}"
                      f"; dfl / that: {row['dfl_samples_per_s'] / over['samples_per_s']:.2f}")
@@ -546,8 +546,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="time slice in ms that the scheduler gives every process of the run (Linux 6.12+; "
                              "0.1 to 100), so fewer switches between the many processes on few cores; 0 keeps the "
                              "kernel's (default %(default)s)")
-    parser.add_argument("--no-slots-off", action="store_true",
-                        help="skip the second federation with runtime.compute_slots 0 (the semaphore off)")
+    parser.add_argument("--no-slots", action="store_true",
+                        help="skip the second federation with runtime.compute_slots auto (one slot per core)")
     parser.add_argument("--out", type=Path, help="also write the result row as JSON to this file")
     args = parser.parse_args(argv)
     if not 0 <= args.warmup_rounds < args.rounds:
@@ -584,11 +584,11 @@ def run(args: argparse.Namespace) -> dict:
         limit = physical_limit(args.model, data, processes=args.cores, silos=n, seconds=args.limit_s, **common)
         per_silo = None if args.no_per_silo_limit else physical_limit(args.model, data, processes=n, silos=n,
                                                                       seconds=args.limit_s, **common)
-        off_rate = None
-        if not args.no_slots_off and slots.resolve("auto", n):  # the same federation without the semaphore
-            off_rate, _, _ = multiprocess(args.topology, args.design, args.model, data, rounds=args.rounds,
-                                          frames=args.frames, run_dir=Path(tmp) / "run-slots-off",
-                                          warmup_rounds=args.warmup_rounds, compute_slots=0, **common)
+        slots_rate = None
+        if not args.no_slots and slots.resolve("auto", n):  # the same federation taking turns for the cores
+            slots_rate, _, _ = multiprocess(args.topology, args.design, args.model, data, rounds=args.rounds,
+                                            frames=args.frames, run_dir=Path(tmp) / "run-slots",
+                                            warmup_rounds=args.warmup_rounds, compute_slots="auto", **common)
         sim, threads = in_child(simulate, args.topology, args.design, args.model, data, rounds=args.rounds,
                                 warmup_rounds=args.warmup_rounds, **common)
     split = time_split(rows, args.warmup_rounds)
@@ -597,8 +597,8 @@ def run(args: argparse.Namespace) -> dict:
             "warmup_rounds": args.warmup_rounds, "cores": os.cpu_count(), "slice_ms": slice_ms,
             "glibc_tunables": env.get("GLIBC_TUNABLES"), "simulation_threads": threads, "simulation_samples_per_s": sim,
             "dfl_samples_per_s": mp_rate, "ratio": mp_rate / sim, "compute_slots": slots.resolve("auto", n),
-            "dfl_slots_off_samples_per_s": off_rate,
-            "ratio_slots_off_to_limit": off_rate / limit["samples_per_s"] if off_rate else None,
+            "dfl_slots_samples_per_s": slots_rate,
+            "ratio_slots_to_limit": slots_rate / limit["samples_per_s"] if slots_rate else None,
             "limit_samples_per_s": limit["samples_per_s"], "ratio_to_limit": mp_rate / limit["samples_per_s"],
             "limit": limit, "limit_per_silo": per_silo, "split": split,
             "core_account": core_account(rows, probe, split, args.warmup_rounds, os.cpu_count())}
