@@ -30,7 +30,9 @@ def check_process_report(report: dict, rank: int) -> None:
     for when in ("first_round", "end"):
         mem = report["memory_mb"][when]
         assert 20 < mem["uss"] <= mem["pss"] <= mem["rss"] < 2000, (when, mem)
-    assert report["memory_mb"]["end"]["rss"] <= report["peak_rss_mb"] + 1
+    # the kernel's RSS counters are cached per thread (up to 64 pages each), so /proc's figure may run a few MB
+    # ahead of getrusage's peak in a process with gloo's threads
+    assert report["memory_mb"]["end"]["rss"] <= report["peak_rss_mb"] + 8
     imports = report["imports_s"]
     if report["preloaded"] is not None:  # forked by dfl.torchrun: the launcher imported torch, once for all
         assert "torch" not in imports and 0.2 < report["preloaded"]["cpu_s"] < report["preloaded"]["wall_s"] + 0.05
