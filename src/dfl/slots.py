@@ -15,8 +15,10 @@ developed on it saved about 3% of CPU per FADNet step and gained no throughput
 
 The semaphore is a POSIX named one (``sem_open``, glibc through ctypes), made by
 each host's first silo and opened by the others during set-up; once every silo
-holds it, its name is removed, so nothing is left in ``/dev/shm`` however the run
-ends. A silo never holds a slot while it communicates, so a slot cannot wait on
+holds it (the first round), its name is removed, so nothing is left in ``/dev/shm``
+however the run ends later. A run that fails during set-up, before that, leaves
+its 32-byte ``/dev/shm/sem.dfl-*`` behind (harmless; a later run with the same
+name replaces it). A silo never holds a slot while it communicates, so a slot cannot wait on
 a slot. A silo killed while holding one would leave the others a slot short,
 until its neighbours' deadlines end the run; and a wait for a slot longer than
 ``comm.timeout_s`` runs the steps without one (logged), so no silo can be held
