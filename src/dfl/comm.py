@@ -348,6 +348,13 @@ class Mixer:
         for j, (_, work) in due.items():
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no message from",
                      timeout_s=self.timeout_s)
+        # The next receives go up as soon as this round's have arrived (step 1 above), before this silo waits on
+        # its own sends; they go into the other buffer of each pair, so the due boxes stay as received.
+        for j in due:  # into the other buffer of the pair
+            following = next_due(view.every_in(j), round)
+            del self._pending[j]
+            if not last and self._within(following):
+                self._post(j, following)
         for j, work in [*sends.items(), *self._in_flight]:
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
                      timeout_s=self.timeout_s)
@@ -355,12 +362,6 @@ class Mixer:
             + sum(self._outbox[view.every_out(o)].nbytes for o, _ in self._in_flight)
         self._in_flight = []
         stats.bytes_received = sum(box.nbytes for box, _ in due.values())
-
-        for j in due:  # into the other buffer of the pair
-            following = next_due(view.every_in(j), round)
-            del self._pending[j]
-            if not last and self._within(following):
-                self._post(j, following)
 
         accepted: dict[int, float] = {}
         stamps: dict[int, tuple[float, float]] = {}
