@@ -255,10 +255,37 @@ def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
     assert [r["checksum"] for r in rows] == available_checksums()
     for r in rows:
         assert r["silos"] == 3 and r["design"] == "ring" and r["message_bytes"] == flat.message_numel(2000) * 4
-        for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms"):
+        for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms", "passes_wall_ms",
+                    "passes_wall_ratio"):
             assert math.isfinite(r[key]) and r[key] > 0, (key, r)
     printed = capsys.readouterr().out
     assert "mix_ / bare (wall)" in printed and f"**{rows[0]['wall_ratio']:.2f}**" in printed
+    assert "bare + passes / bare (wall)" in printed
+
+
+def passes_worker(rank, world, out_dir):
+    """Two rounds from the same start: the benchmark's bare + passes exchange, then Mixer.mix_."""
+    view = pair_view(rank)
+    msg = FlatMessage(PARAMS)
+    passes, mixer = exchange.PassesExchange(view, msg), Mixer(view, msg, LinkLayer(view, emulate=False))
+    rounds = {"passes": lambda r: passes.run(last=r == 1), "mix_": lambda r: mixer.mix_(r, last=r == 1)}
+    out = {"start": torch.linspace(-1, 1, PARAMS) * (rank + 1) + rank}
+    for name, step in rounds.items():
+        msg.payload.copy_(out["start"])
+        for r in range(2):
+            step(r)
+        out[name] = msg.payload.clone()
+    torch.save(out, Path(out_dir) / f"passes_{rank}.pt")
+
+
+def test_the_benchmarks_passes_variant_mixes_as_mix_does(tmp_path):
+    spawn(passes_worker, 2, str(tmp_path))
+    got = [torch.load(tmp_path / f"passes_{rank}.pt") for rank in range(2)]
+    for rank in range(2):
+        assert not torch.equal(got[rank]["passes"], got[rank]["start"])  # it did mix
+        assert torch.equal(got[rank]["passes"], got[rank]["mix_"]), rank  # through the same arithmetic
+    # two rounds of a 0.5/0.5 pair: both silos end at the pair's mean
+    assert torch.allclose(got[0]["passes"], (got[0]["start"] + got[1]["start"]) / 2)
 
 
 def test_the_benchmark_refuses_a_checksum_it_cannot_time():

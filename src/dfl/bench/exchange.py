@@ -10,14 +10,18 @@ processes, times rounds of
   message's size, ``isend`` the message to every out-neighbour, wait for all;
 * ``Mixer.mix_`` once per checksum: seal the header, the same sends and
   receives, every header check, the payload checksum and finiteness of each
-  received message, the weighted mix.
+  received message, the weighted mix;
+* once per checksum, the bare exchange plus the passes over the data that
+  ``mix_`` makes and nothing else (seal, then per received message its
+  checksum, finiteness and the mix, through the same functions): what the
+  checks and the mix cost by themselves, apart from the Mixer's bookkeeping.
 
-The variants run in alternating blocks of rounds (bare, mix_ with each
-checksum, bare, ...) with a barrier between blocks, so machine noise falls on
+The variants run in alternating blocks of rounds (bare, bare + passes and
+mix_ with each checksum, bare, ...) with a barrier between blocks, so machine noise falls on
 all of them alike; a first block of each is left out as warm-up (gloo's
 connections, caches). Reported per design and checksum: the median over rounds
 of the slowest silo's wall time per round and of its CPU time per round (the
-process's, gloo's threads included), for both variants, and mix_ / bare.
+process's, gloo's threads included), for every variant, and mix_ / bare.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from dfl.flat import DEFAULT_CHECKSUM, FlatMessage, available_checksums, message
 from dfl.links import LinkLayer
 
 BARE, PREPOSTED = "bare", "bare, receives pre-posted"
+PASSES = "bare + passes, "  # + the checksum's name
 
 
 @dataclass(frozen=True)
@@ -61,7 +66,7 @@ class Plan:
 
     @property
     def variants(self) -> tuple[str, ...]:
-        return (BARE, PREPOSTED, *self.checksums)
+        return (BARE, PREPOSTED, *(PASSES + name for name in self.checksums), *self.checksums)
 
     @property
     def blocks(self) -> int:
@@ -101,6 +106,45 @@ class BareExchange:
             work.wait()
 
 
+class PassesExchange(BareExchange):
+    """The bare exchange plus the work ``Mixer.mix_`` does on the data, through the same functions.
+
+    The outgoing message is sealed (its checksum computed) before the sends; once they are done each
+    received message is checksummed and finiteness-tested and mixed in with the silo's weights.
+    No header field is checked and nothing is counted or logged: that is the Mixer's own cost.
+
+    Args:
+        view: The silo's overlay view.
+        message: The silo's message; its payload is mixed into as ``mix_`` mixes it.
+    """
+
+    def __init__(self, view: mixing.OverlayView, message: FlatMessage) -> None:
+        super().__init__(view, message.buffer, prepost=True)
+        self.message = message
+        self.boxes = [{j: FlatMessage(message.num_params, copies=message.copies, buffer=buffer)
+                       for j, buffer in box.items()} for box in self.inbox]
+
+    def run(self, *, last: bool = False) -> None:
+        msg = self.message
+        msg.seal(round=self._round, sender=self.view.rank, virtual_s=0.0, wall_s=0.0)
+        recvs = self._pending if self._pending is not None else self._post_receives()
+        sends = [dist.isend(self.buffer, dst=j) for j in self.view.out_neighbours]
+        for work in recvs:
+            work.wait()
+        boxes = self.boxes[self._round % 2]
+        self._round += 1
+        self._pending = self._post_receives() if not last else None
+        for work in sends:
+            work.wait()
+        terms = []
+        for j, weight in self.view.in_weights.items():
+            box = boxes[j]
+            if box.checksum(msg.checksum_name) == box.read_header()["crc32"] and box.all_finite():
+                terms.append((weight, box.payload))
+        with torch.no_grad():
+            mixing.average_into_(msg.payload, self.view.self_weight, terms)
+
+
 def silo(rank: int, plan: Plan) -> None:
     """One silo: time every variant's rounds, block by block; save ``(variant, round, [wall, cpu])`` seconds."""
     torch.set_num_threads(1)  # as in every dfl silo
@@ -114,13 +158,15 @@ def silo(rank: int, plan: Plan) -> None:
         rng = np.random.default_rng(rank)
         msg.payload.copy_(torch.from_numpy(rng.standard_normal(msg.payload.numel(), dtype=np.float32)))
         mixer = Mixer(view, msg, LinkLayer(view, emulate=False, compute_ms=0.0), timeout_s=plan.timeout_s)
-        bare = {BARE: BareExchange(view, msg.buffer), PREPOSTED: BareExchange(view, msg.buffer, prepost=True)}
+        bare = {BARE: BareExchange(view, msg.buffer), PREPOSTED: BareExchange(view, msg.buffer, prepost=True),
+                **{PASSES + name: PassesExchange(view, msg) for name in plan.checksums}}
         times = np.zeros((len(plan.variants), plan.blocks * plan.block, 2))
+        checksum_of = {name: name for name in plan.checksums} | {PASSES + name: name for name in plan.checksums}
         round = 0  # the mixer's rounds run on across blocks and checksums, as a run's would
         for b in range(plan.blocks):
             for v, variant in enumerate(plan.variants):
-                if variant not in bare:
-                    msg.checksum_name = variant
+                if variant in checksum_of:
+                    msg.checksum_name = checksum_of[variant]
                 dist.barrier(group=group)
                 for k in range(plan.block):
                     # A block's last round posts no receives, so no block meets another's.
@@ -171,12 +217,15 @@ def measure(topo_name: str, design: str, *, num_params: int, checksums: tuple[st
         times = np.stack([np.load(Path(tmp) / f"times_{r:02d}.npy") for r in range(len(views))])
     slowest = np.median(times.max(axis=0), axis=1) * 1e3  # (variant, [wall, cpu]) ms: per round the slowest silo
     (bare_wall, bare_cpu), (pre_wall, pre_cpu) = slowest[0], slowest[1]
+    passes = slowest[2 : 2 + len(checksums)]
     rows = []
-    for (wall, cpu), name in zip(slowest[2:], checksums):
+    for (wall, cpu), (passes_wall, passes_cpu), name in zip(slowest[2 + len(checksums) :], passes, checksums):
         rows.append({"topology": topo_name, "silos": len(views), "design": design, "message_bytes": message_bytes,
                      "checksum": name, "rounds": rounds,
                      "bare_wall_ms": float(bare_wall), "bare_cpu_ms": float(bare_cpu),
                      "preposted_wall_ms": float(pre_wall), "preposted_cpu_ms": float(pre_cpu),
+                     "passes_wall_ms": float(passes_wall), "passes_cpu_ms": float(passes_cpu),
+                     "passes_wall_ratio": float(passes_wall / bare_wall),
                      "mix_wall_ms": float(wall), "mix_cpu_ms": float(cpu), "wall_ratio": float(wall / bare_wall),
                      "cpu_ratio": float(cpu / bare_cpu), "preposted_wall_ratio": float(wall / pre_wall)})
     return rows
@@ -184,13 +233,16 @@ def measure(topo_name: str, design: str, *, num_params: int, checksums: tuple[st
 
 def format_rows(rows: list[dict]) -> str:
     lines = ["| topology | silos | design | checksum | bare ms (wall / CPU) | bare, pre-posted ms (wall / CPU) "
-             "| mix_ ms (wall / CPU) | mix_ / bare (wall) | mix_ / bare (CPU) | mix_ / pre-posted (wall) |",
-             "|---|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+             "| bare + passes ms (wall / CPU) | mix_ ms (wall / CPU) | bare + passes / bare (wall) "
+             "| mix_ / bare (wall) | mix_ / bare (CPU) | mix_ / pre-posted (wall) |",
+             "|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['topology']} | {r['silos']} | {r['design']} | {r['checksum']} | "
                      f"{r['bare_wall_ms']:.1f} / {r['bare_cpu_ms']:.2f} | "
                      f"{r['preposted_wall_ms']:.1f} / {r['preposted_cpu_ms']:.2f} | "
-                     f"{r['mix_wall_ms']:.1f} / {r['mix_cpu_ms']:.2f} | **{r['wall_ratio']:.2f}** | "
+                     f"{r['passes_wall_ms']:.1f} / {r['passes_cpu_ms']:.2f} | "
+                     f"{r['mix_wall_ms']:.1f} / {r['mix_cpu_ms']:.2f} | {r['passes_wall_ratio']:.2f} | "
+                     f"**{r['wall_ratio']:.2f}** | "
                      f"{r['cpu_ratio']:.2f} | {r['preposted_wall_ratio']:.2f} |")
     return "\n".join(lines)
 

@@ -3,7 +3,7 @@
     python -m dfl.bench.report bench/          # writes bench/results.md
 
 Reads what ``make bench`` leaves in the folder (``convergence/convergence.json``, ``overlays/overlays.json``,
-``links-*.json``, ``comm.json``, ``throughput.json``, ``scale.json``); a missing
+``links-*.json``, ``comm.json``, ``exchange.json``, ``throughput.json``, ``scale.json``); a missing
 file is noted, not fatal. Every number in the report comes from those files.
 """
 
@@ -14,7 +14,7 @@ import json
 import os
 from pathlib import Path
 
-from dfl.bench import comm, convergence, links, overlays, scale
+from dfl.bench import comm, convergence, exchange, links, overlays, scale
 from dfl.errors import DflError, run_cli
 
 
@@ -41,18 +41,23 @@ def build_report(folder: Path) -> str:
     parts.append("## Emulation fidelity\n\n`python -m dfl.bench.links --topology T --designs ring,mst,mbst,star,complete`\n")
     rows = [r for f in link_files for r in json.loads(f.read_text())]
     parts.append((links.format_rows(rows) if rows else "(not run)") + "\n")
-    for name, title, module in (("comm.json", "Runtime overhead", comm), ("scale.json", "Memory and scale", scale)):
+    for name, title, module in (("comm.json", "Runtime overhead", comm), ("exchange.json", "Exchange overhead", exchange),
+                                ("scale.json", "Memory and scale", scale)):
         data = _load(folder / name)
         parts.append(f"## {title}\n\n`python -m dfl.bench.{module.__name__.rsplit('.', 1)[1]}`\n")
         parts.append((module.format_rows(data) if data else "(not run)") + "\n")
     tp = _load(folder / "throughput.json")
-    parts.append("## Throughput against a one-process simulation\n\n`python -m dfl.bench.throughput`\n")
+    parts.append("## Throughput against the machine's limit and a one-process simulation\n\n"
+                 "`python -m dfl.bench.throughput`\n")
     if tp:
+        limit = tp.get("limit_samples_per_s")
         parts.append(f"{tp['model']} {tp['input_size']}x{tp['input_size']}, batch {tp['batch_size']}, {tp['silos']} silos, "
                      f"{tp['rounds']} rounds, {tp['cores']} cores.\n\n| runtime | samples/s |\n|---|---:|\n"
-                     f"| one-process simulation ({tp['simulation_threads']} threads) | "
+                     + (f"| physical limit: one process per core, stepping alone | {limit:.0f} |\n" if limit else "")
+                     + f"| one-process simulation ({tp['simulation_threads']} threads) | "
                      f"{tp['simulation_samples_per_s']:.0f} |\n| dfl, one process per silo | {tp['dfl_samples_per_s']:.0f} |\n"
-                     f"\nRatio dfl / simulation: **{tp['ratio']:.2f}**\n")
+                     + (f"\nRatio dfl / limit: **{tp['ratio_to_limit']:.2f}**\n" if limit else "")
+                     + f"\nRatio dfl / simulation: **{tp['ratio']:.2f}**\n")
     else:
         parts.append("(not run)\n")
     return "\n".join(parts)
