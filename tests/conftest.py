@@ -54,6 +54,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def checkpointed_params(run_dir: Path, round: int, silos: int):
+    """Every silo's checkpointed payload after ``round``, stacked (silo, value) as a numpy array."""
+    import numpy as np
+    import torch
+
+    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{round:06d}.pt",
+                                weights_only=True)["params"].numpy() for r in range(silos)])
+
+
 def errors(proc: subprocess.CompletedProcess) -> str:
     """The silos' own error lines from a torchrun run (torchrun's report buries them)."""
     lines = [line for line in proc.stderr.splitlines() if "error:" in line or "ERROR" in line]

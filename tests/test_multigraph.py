@@ -287,8 +287,9 @@ def outpost_args(root, run_dir, *more):
 
 
 def last_params(run_dir):
-    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{FED_ROUNDS - 1:06d}.pt",
-                                weights_only=True)["params"].numpy() for r in range(4)])
+    from conftest import checkpointed_params
+
+    return checkpointed_params(run_dir, FED_ROUNDS - 1, 4)
 
 
 @pytest.fixture(scope="module")

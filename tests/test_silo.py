@@ -8,7 +8,6 @@ import os
 
 import numpy as np
 import pytest
-import torch
 import yaml
 
 from dfl import delay, overlay, topology
@@ -16,7 +15,7 @@ from dfl.flat import message_numel
 from dfl.models import build, count_parameters, load_model
 from dfl.runlog import read_jsonl
 
-from conftest import REPO, errors, torchrun
+from conftest import REPO, checkpointed_params, errors, torchrun
 
 pytestmark = pytest.mark.slow
 
@@ -45,8 +44,7 @@ def gaia_run(synth11, tmp_path_factory):
 
 
 def final_params(run_dir):
-    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{ROUNDS - 1:06d}.pt",
-                                weights_only=True)["params"].numpy() for r in range(11)])
+    return checkpointed_params(run_dir, ROUNDS - 1, 11)
 
 
 def test_gaia_ring_eleven_silos(gaia_run):

@@ -194,14 +194,18 @@ class MixStats:
     rejected: int = 0  # messages not mixed in (a bad header field, bad checksum, non-finite)
 
 
+def delay_params(cfg: Config, payload_numel: int, *, compute_ms: float | None = None) -> DelayParams:
+    """The run's delay-model parameters: M is the message as it goes on the wire (``comm.compression``),
+    Tc ``compute_ms`` where given, else the configured one or 0."""
+    return DelayParams(model_bits=8 * wire_nbytes(payload_numel, cfg.comm.compression),
+                       compute_ms=(cfg.links.compute_ms or 0.0) if compute_ms is None else compute_ms,
+                       local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
+                       access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
+
+
 def build_overlay(cfg: Config, topo: Topology, payload_numel: int) -> nx.DiGraph:
-    """The run's overlay, as every silo and the one-process simulation build it: the delay model's M
-    is the message as it goes on the wire (``comm.compression``), Tc the configured one or 0."""
-    bits = 8 * wire_nbytes(payload_numel, cfg.comm.compression)
-    params = DelayParams(model_bits=bits, compute_ms=cfg.links.compute_ms or 0.0,
-                         local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
-                         access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
-    return overlay.build(cfg.topology.overlay, topo, params, t_max=cfg.topology.t_max)
+    """The run's overlay, as every silo and the one-process simulation build it (:func:`delay_params`)."""
+    return overlay.build(cfg.topology.overlay, topo, delay_params(cfg, payload_numel), t_max=cfg.topology.t_max)
 
 
 def next_due(every: int, round: int) -> int:

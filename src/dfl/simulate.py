@@ -19,6 +19,7 @@ Writes ``metrics.jsonl`` (every evaluation, every protocol of
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -29,10 +30,9 @@ import numpy as np
 import torch
 
 from dfl import config, mixing, multigraph, overlay, topology
-from dfl.comm import build_overlay
-from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
+from dfl.comm import build_overlay, delay_params
+from dfl.compress import PublicCopy, WireMessage, is_keyframe
 from dfl.data import Frames
-from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import run_cli
 from dfl.flat import FlatMessage, flatten_into
@@ -70,10 +70,7 @@ class Federation:
                 total_steps=cfg.train.rounds * cfg.train.local_steps, message=msg))
         self.frames = train_parts
         numel = self.messages[0].payload.numel()
-        params = DelayParams(model_bits=8 * wire_nbytes(numel, cfg.comm.compression), compute_ms=0.0,
-                             local_steps=cfg.train.local_steps, access_up_gbps=cfg.links.access_up_gbps,
-                             access_dn_gbps=cfg.links.access_dn_gbps, core_gbps=cfg.links.core_gbps)
-        self.topo, self.delay_params = topo, params
+        self.topo, self.delay_params = topo, delay_params(cfg, numel, compute_ms=0.0)
         self.overlay = build_overlay(cfg, topo, numel)
         a = mixing.consensus_matrix(self.overlay)
         self.views = [mixing.OverlayView.for_rank(self.overlay, a, rank) for rank in range(n)]
@@ -110,7 +107,7 @@ class Federation:
         if self.cfg.topology.overlay == "multigraph":  # the silos' multigraph, with this compute
             rounds = max(self.cfg.train.rounds, multigraph.DEFAULT_ROUNDS)
             return multigraph.mean_round_ms(self.overlay, rounds, self.cfg.train.local_steps * compute_ms) / 1_000.0
-        params = DelayParams(**{**self.delay_params.__dict__, "compute_ms": compute_ms})
+        params = dataclasses.replace(self.delay_params, compute_ms=compute_ms)
         return overlay.cycle_time(overlay.build(self.cfg.topology.overlay, self.topo, params)).ms / 1_000.0
 
 

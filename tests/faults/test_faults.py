@@ -11,7 +11,7 @@ import torch
 
 from dfl.runlog import read_jsonl
 
-from conftest import REPO, SQUARE, errors, torchrun
+from conftest import REPO, SQUARE, checkpointed_params, errors, torchrun
 
 pytestmark = pytest.mark.slow
 
@@ -27,8 +27,7 @@ def square_args(root, run_dir, *more):
 
 
 def final_params(run_dir, round=ROUNDS - 1):
-    return np.stack([torch.load(run_dir / "checkpoints" / f"silo_{r:02d}" / f"round_{round:06d}.pt",
-                                weights_only=True)["params"].numpy() for r in range(4)])
+    return checkpointed_params(run_dir, round, 4)
 
 
 @pytest.fixture(scope="module")
