@@ -42,3 +42,36 @@ def test_table_runner_writes_and_resumes(tmp_path):
     # a second call finds every cell done and only rewrites the table
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=200)
     assert again.returncode == 0 and again.stderr.count("done before, skipped") == 2
+
+
+def test_a_sigterm_to_the_table_runner_stops_the_cell_it_is_running(tmp_path):
+    """``kill PID`` reaches the runner alone; the federation it started must not run on without it."""
+    import signal
+    import time
+
+    import psutil
+
+    from dfl.data import synth
+
+    data = tmp_path / "synth"
+    synth.generate(data, silos=4, frames=24, size=32, seed=0, test_frames=16)
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
+           "--out", str(out), "--models", "dronet", "--methods", "dfl", "--topologies", str(SQUARE),
+           "--rounds", "500", "--input-size", "32", "--set", "data.synth_frames=24", "--set", "data.synth_test_frames=16",
+           "--set", "links.core_gbps=0.03"]  # about 0.3 s a round: the cell runs for minutes
+    runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cell = out / "runs" / "dronet-dfl-square"
+    deadline = time.monotonic() + 180
+    while not list((cell / "silos").glob("silo_*.jsonl")) and time.monotonic() < deadline:  # the silos are training
+        assert runner.poll() is None, runner.communicate()[1][-2000:]
+        time.sleep(0.5)
+    below = psutil.Process(runner.pid).children(recursive=True)
+    assert len(below) >= 5, below  # torchrun, its fork server and four silos
+    runner.send_signal(signal.SIGTERM)
+    _, stderr = runner.communicate(timeout=120)
+    assert runner.returncode == 128 + signal.SIGTERM
+    assert "error: cell dronet-dfl-square stopped by SIGTERM" in stderr
+    _, alive = psutil.wait_procs(below, timeout=30)
+    assert alive == [], [p.cmdline() for p in alive]
+    assert not (cell / "summary.json").exists()  # not taken for a finished cell next time

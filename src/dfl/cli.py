@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 from dfl import config, topology
+from dfl.children import stopping_with
 from dfl.errors import DflError, run_cli
 
 REPORT_FILE = "torchrun.log"
@@ -248,15 +249,17 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
         report.write(f"==== dfl {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 errors="replace")
-        try:
-            _relay(proc, report, args.show_torchrun)
-        except KeyboardInterrupt:
-            # Ctrl-C reached torchrun too, and it is stopping the silos: keep its last words, then say what to
-            # do. Should it not stop (the signal was sent to dfl alone), it is told to after a grace period.
-            interrupted = True
-            threading.Timer(15.0, lambda: proc.poll() is None and proc.terminate()).start()
-            _relay(proc, report, args.show_torchrun)
-        code = proc.wait()
+        with stopping_with(proc) as stop:  # a SIGTERM to dfl stops torchrun and its silos too
+            try:
+                _relay(proc, report, args.show_torchrun)
+            except KeyboardInterrupt:
+                # Ctrl-C reached torchrun too, and it is stopping the silos: keep its last words, then say what to
+                # do. Should it not stop (the signal was sent to dfl alone), it is told to after a grace period.
+                interrupted = True
+                threading.Timer(15.0, lambda: proc.poll() is None and proc.terminate()).start()
+                _relay(proc, report, args.show_torchrun)
+            code = proc.wait()
+        interrupted = interrupted or stop.signal is not None
     if code == 0 and not interrupted:
         return 0
     rerun = ["dfl", "sfl" if module == "dfl.sfl" else "run", *([str(cfg_path)] if cfg_path else []),
@@ -264,7 +267,7 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     for line in failure_summary(run_dir, cfg, code=code, module=module, since=since, report=report_path, rerun=rerun,
                                 interrupted=interrupted, max_restarts=args.max_restarts):
         print(line, file=sys.stderr)
-    return 130 if interrupted else (code or 1)
+    return (stop.exit_code if stop.signal else 130) if interrupted else (code or 1)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,6 +27,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -35,6 +36,7 @@ from pathlib import Path
 import yaml
 
 from dfl import assets, config, metrics, topology
+from dfl.children import stopping_with
 from dfl.errors import DflError, run_cli
 from dfl.runlog import setup_logging
 
@@ -92,7 +94,13 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
         cmd = [sys.executable, "-m", "dfl.torchrun", "--standalone", "--nproc-per-node", str(n),
                "-m", module, "--config", str(cfg_path), "--overwrite"]
     with open(run_dir / "log.txt", "w") as logf:
-        code = subprocess.call(cmd, stdout=logf, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        with stopping_with(proc) as stop:  # a SIGTERM to the table runner stops the cell's processes too
+            code = proc.wait()
+    if stop.signal is not None:  # not a user error: the runner was told to stop, and says so as it exits
+        print(f"error: cell {run_dir.name} stopped by {signal.Signals(stop.signal).name} with its processes; "
+              "run the same command again to redo it (finished cells are kept)", file=sys.stderr)
+        raise SystemExit(stop.exit_code)
     if code != 0:
         tail = [line for line in (run_dir / "log.txt").read_text().splitlines() if "error:" in line]
         raise DflError(f"cell {run_dir.name} failed (exit {code}): {tail[0] if tail else 'see ' + str(run_dir / 'log.txt')}")

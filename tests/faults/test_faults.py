@@ -179,6 +179,39 @@ def test_killed_federation_ends_with_a_summary_and_status_follows_it(synth4, tmp
     assert "finished" in text.splitlines()[0] and "round 39 on every silo" in text
 
 
+def test_sigterm_to_dfl_run_stops_every_silo_and_the_run_resumes(synth4, tmp_path):
+    """``kill PID`` (a scheduler's or ``timeout``'s SIGTERM) reaches dfl alone: it stops torchrun and the silos
+    with it, says so, exits 143, and the run resumes from its checkpoints."""
+    import signal
+
+    import psutil
+
+    run_dir = tmp_path / "run"
+    sets = [f"topology.name={SQUARE}", f"data.root={synth4}", "data.input_size=32", "data.synth_frames=48",
+            "data.synth_test_frames=32", "model.name=dronet", "train.rounds=30", "eval.every=10",
+            "checkpoint.every=5", "links.core_gbps=0.03", "comm.timeout_s=20", f"output.dir={run_dir}"]
+    proc = dfl_run("run", str(REPO / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)])
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        if (run_dir / "config.yaml").exists() and (dfl_status(run_dir)["slowest_round"] or 0) >= 6:
+            break
+        time.sleep(1.0)
+    below = psutil.Process(proc.pid).children(recursive=True)
+    assert len(below) >= 5, below  # torchrun, its fork server and four silos
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stderr[-2000:]
+    assert "dfl: interrupted; the federation was stopped." in stderr
+    assert f"dfl:   resume with: dfl run --resume {run_dir}" in stderr
+    _, alive = psutil.wait_procs(below, timeout=30)
+    assert alive == [], [p.cmdline() for p in alive]
+    resumed = dfl_run("run", "--resume", str(run_dir))
+    _, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr
+    assert dfl_status(run_dir)["state"] == "finished"
+
+
 def subprocess_text(run_dir):
     import subprocess
     import sys
