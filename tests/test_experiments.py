@@ -14,16 +14,20 @@ pytestmark = pytest.mark.slow
 SQUARE = REPO / "tests" / "data" / "square.gml"
 
 
-def test_table_runner_writes_and_resumes(tmp_path):
+def table_command(tmp_path, *options: str) -> list[str]:
+    """The runner on a tiny synthetic set (made here) of four silos, DroNet 32x32, writing to tmp_path/results."""
     from dfl.data import synth
 
     data = tmp_path / "synth"
     synth.generate(data, silos=4, frames=24, size=32, seed=0, test_frames=16)
+    return [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
+            "--out", str(tmp_path / "results"), "--models", "dronet", "--topologies", str(SQUARE),
+            "--input-size", "32", "--set", "data.synth_frames=24", "--set", "data.synth_test_frames=16", *options]
+
+
+def test_table_runner_writes_and_resumes(tmp_path):
     out = tmp_path / "results"
-    cmd = [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
-           "--out", str(out), "--models", "dronet", "--methods", "cll,dfl", "--topologies", str(SQUARE),
-           "--rounds", "1", "--cll-steps", "0", "--input-size", "32", "--set", "data.synth_frames=24",
-           "--set", "data.synth_test_frames=16"]
+    cmd = table_command(tmp_path, "--methods", "cll,dfl", "--rounds", "1", "--cll-steps", "0")
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = json.loads((out / "table.json").read_text())
@@ -51,17 +55,10 @@ def test_a_sigterm_to_the_table_runner_stops_the_cell_it_is_running(tmp_path):
 
     import psutil
 
-    from dfl.data import synth
-
-    data = tmp_path / "synth"
-    synth.generate(data, silos=4, frames=24, size=32, seed=0, test_frames=16)
-    out = tmp_path / "results"
-    cmd = [sys.executable, "-m", "dfl.experiments", "table", "--data", str(data), "--format", "synth",
-           "--out", str(out), "--models", "dronet", "--methods", "dfl", "--topologies", str(SQUARE),
-           "--rounds", "500", "--input-size", "32", "--set", "data.synth_frames=24", "--set", "data.synth_test_frames=16",
-           "--set", "links.core_gbps=0.03"]  # about 0.3 s a round: the cell runs for minutes
+    cmd = table_command(tmp_path, "--methods", "dfl", "--rounds", "500",
+                        "--set", "links.core_gbps=0.03")  # about 0.3 s a round: the cell runs for minutes
     runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    cell = out / "runs" / "dronet-dfl-square"
+    cell = tmp_path / "results" / "runs" / "dronet-dfl-square"
     deadline = time.monotonic() + 180
     while not list((cell / "silos").glob("silo_*.jsonl")) and time.monotonic() < deadline:  # the silos are training
         assert runner.poll() is None, runner.communicate()[1][-2000:]
