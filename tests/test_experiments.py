@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 
+import psutil
 import pytest
 
 from conftest import REPO
@@ -48,27 +51,29 @@ def test_table_runner_writes_and_resumes(tmp_path):
     assert again.returncode == 0 and again.stderr.count("done before, skipped") == 2
 
 
-def test_a_sigterm_to_the_table_runner_stops_the_cell_it_is_running(tmp_path):
-    """``kill PID`` reaches the runner alone; the federation it started must not run on without it."""
-    import signal
-    import time
-
-    import psutil
-
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_to_the_table_runner_alone_stops_the_cell_it_is_running(tmp_path, sig):
+    """``kill PID`` / ``kill -INT PID`` reach the runner alone; the federation it started must not run on without it."""
     cmd = table_command(tmp_path, "--methods", "dfl", "--rounds", "500",
                         "--set", "links.core_gbps=0.03")  # about 0.3 s a round: the cell runs for minutes
     runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     cell = tmp_path / "results" / "runs" / "dronet-dfl-square"
     deadline = time.monotonic() + 180
-    while not list((cell / "silos").glob("silo_*.jsonl")) and time.monotonic() < deadline:  # the silos are training
+    while not list((cell / "silos").glob("silo_*.jsonl")):  # written once every silo is set up
         assert runner.poll() is None, runner.communicate()[1][-2000:]
+        if time.monotonic() > deadline:
+            runner.kill()
+            pytest.fail("the cell's silos never started")
         time.sleep(0.5)
     below = psutil.Process(runner.pid).children(recursive=True)
-    assert len(below) >= 5, below  # torchrun, its fork server and four silos
-    runner.send_signal(signal.SIGTERM)
+    assert sorted(p.name() for p in below if p.name().startswith("silo_")) == [f"silo_{r:02d}" for r in range(4)]
+    runner.send_signal(sig)
     _, stderr = runner.communicate(timeout=120)
-    assert runner.returncode == 128 + signal.SIGTERM
-    assert "error: cell dronet-dfl-square stopped by SIGTERM" in stderr
+    if sig == signal.SIGTERM:
+        assert runner.returncode == 128 + signal.SIGTERM
+        assert "error: cell dronet-dfl-square stopped by SIGTERM" in stderr
+    else:
+        assert runner.returncode == 130 and "interrupted" in stderr
     _, alive = psutil.wait_procs(below, timeout=30)
     assert alive == [], [p.cmdline() for p in alive]
     assert not (cell / "summary.json").exists()  # not taken for a finished cell next time

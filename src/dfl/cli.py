@@ -247,9 +247,9 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
     interrupted = False
     with report_path.open("a", buffering=1, errors="replace") as report:
         report.write(f"==== dfl {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(cmd)}\n")
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                errors="replace")
-        with stopping_with(proc) as stop:  # a SIGTERM to dfl stops torchrun and its silos too
+        with stopping_with() as stop:  # a SIGTERM to dfl stops torchrun and its silos too
+            proc = stop.attach(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                                text=True, errors="replace"))
             try:
                 _relay(proc, report, args.show_torchrun)
             except KeyboardInterrupt:
@@ -259,7 +259,8 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
                 threading.Timer(15.0, lambda: proc.poll() is None and proc.terminate()).start()
                 _relay(proc, report, args.show_torchrun)
             code = proc.wait()
-        interrupted = interrupted or stop.signal is not None
+        # a SIGTERM as torchrun was finishing anyway: the run is complete, and that is what counts
+        interrupted = interrupted or (stop.signal is not None and code != 0)
     if code == 0 and not interrupted:
         return 0
     rerun = ["dfl", "sfl" if module == "dfl.sfl" else "run", *([str(cfg_path)] if cfg_path else []),

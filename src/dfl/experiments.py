@@ -93,11 +93,19 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
         # a cell is recomputed whole when it is not done, so whatever an earlier attempt left goes
         cmd = [sys.executable, "-m", "dfl.torchrun", "--standalone", "--nproc-per-node", str(n),
                "-m", module, "--config", str(cfg_path), "--overwrite"]
-    with open(run_dir / "log.txt", "w") as logf:
-        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
-        with stopping_with(proc) as stop:  # a SIGTERM to the table runner stops the cell's processes too
+    with open(run_dir / "log.txt", "w") as logf, stopping_with() as stop:  # a SIGTERM stops the cell's processes too
+        proc = stop.attach(subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
+                                            env={**os.environ, "OMP_NUM_THREADS": "1"}))
+        try:
             code = proc.wait()
-    if stop.signal is not None:  # not a user error: the runner was told to stop, and says so as it exits
+        except BaseException:  # Ctrl-C (torchrun has it too) or a kill -INT to the runner alone: stop the cell
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            raise
+    if stop.signal is not None and code != 0:  # not a user error: the runner was told to stop, and says so
         print(f"error: cell {run_dir.name} stopped by {signal.Signals(stop.signal).name} with its processes; "
               "run the same command again to redo it (finished cells are kept)", file=sys.stderr)
         raise SystemExit(stop.exit_code)

@@ -192,13 +192,14 @@ def test_sigterm_to_dfl_run_stops_every_silo_and_the_run_resumes(synth4, tmp_pat
             "checkpoint.every=5", "links.core_gbps=0.03", "comm.timeout_s=20", f"output.dir={run_dir}"]
     proc = dfl_run("run", str(REPO / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)])
     deadline = time.monotonic() + 240
-    while time.monotonic() < deadline:
+    while not ((run_dir / "config.yaml").exists() and (dfl_status(run_dir)["slowest_round"] or 0) >= 6):
         assert proc.poll() is None, proc.communicate()[1][-2000:]
-        if (run_dir / "config.yaml").exists() and (dfl_status(run_dir)["slowest_round"] or 0) >= 6:
-            break
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail("the federation never reached round 6")
         time.sleep(1.0)
     below = psutil.Process(proc.pid).children(recursive=True)
-    assert len(below) >= 5, below  # torchrun, its fork server and four silos
+    assert sorted(p.name() for p in below if p.name().startswith("silo_")) == [f"silo_{r:02d}" for r in range(4)]
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, stderr[-2000:]
