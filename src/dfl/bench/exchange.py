@@ -8,20 +8,23 @@ processes, times rounds of
 
 * a bare exchange: ``irecv`` from every in-neighbour into a buffer of the
   message's size, ``isend`` the message to every out-neighbour, wait for all;
+  and the same with the next round's receives posted as soon as this round's
+  have arrived, as the Mixer posts them;
+* once per checksum, that pre-posted exchange plus the passes over the data
+  that ``mix_`` makes and nothing else (seal, then per received message its
+  checksum, finiteness and the mix, through the same functions): what the
+  checks and the mix cost by themselves, apart from the Mixer's bookkeeping;
 * ``Mixer.mix_`` once per checksum: seal the header, the same sends and
   receives, every header check, the payload checksum and finiteness of each
-  received message, the weighted mix;
-* once per checksum, the bare exchange plus the passes over the data that
-  ``mix_`` makes and nothing else (seal, then per received message its
-  checksum, finiteness and the mix, through the same functions): what the
-  checks and the mix cost by themselves, apart from the Mixer's bookkeeping.
+  received message, the weighted mix.
 
-The variants run in alternating blocks of rounds (bare, bare + passes and
-mix_ with each checksum, bare, ...) with a barrier between blocks, so machine noise falls on
-all of them alike; a first block of each is left out as warm-up (gloo's
-connections, caches). Reported per design and checksum: the median over rounds
-of the slowest silo's wall time per round and of its CPU time per round (the
-process's, gloo's threads included), for every variant, and mix_ / bare.
+The variants run in alternating blocks of rounds (bare, pre-posted, bare +
+passes and mix_ with each checksum, bare, ...) with a barrier between blocks,
+so machine noise falls on all of them alike; a first block of each is left out
+as warm-up (gloo's connections, caches). Reported per design and checksum: the
+median over rounds of the slowest silo's wall time per round and of its CPU
+time per round (the process's, gloo's threads included), for every variant,
+and mix_ / bare.
 """
 
 from __future__ import annotations
@@ -136,13 +139,15 @@ class PassesExchange(BareExchange):
         self._pending = self._post_receives() if not last else None
         for work in sends:
             work.wait()
-        terms = []
+        own, terms = self.view.self_weight, []
         for j, weight in self.view.in_weights.items():
             box = boxes[j]
             if box.checksum(msg.checksum_name) == box.read_header()["crc32"] and box.all_finite():
                 terms.append((weight, box.payload))
+            else:  # as the Mixer does: a message not mixed in leaves its weight with this silo
+                own += weight
         with torch.no_grad():
-            mixing.average_into_(msg.payload, self.view.self_weight, terms)
+            mixing.average_into_(msg.payload, own, terms)
 
 
 def silo(rank: int, plan: Plan) -> None:
