@@ -50,3 +50,20 @@ def test_the_limit_sums_processes_that_step_together(synth2):
     if (os.cpu_count() or 1) >= 2 and had_two_cores:
         # each process on its own core: the sum is about twice one alone; 1.2 allows for a shared cache
         assert pair["samples_per_s"] >= 1.2 * alone["samples_per_s"], (pair, alone)
+
+
+def test_the_limit_brackets_the_federation_and_a_drift_is_reported():
+    from dfl.bench.throughput import bracket, quiet_note
+
+    def limit(rate, step_ms, share, others):
+        return {"samples_per_s": rate, "step_ms": step_ms, "cpu_share": share, "other_processes": others,
+                "processes": 2, "per_process": [{"rank": 0}, {"rank": 1}]}
+
+    steady = bracket(limit(600.0, 100.0, 0.99, 0.01), limit(620.0, 96.0, 0.97, 0.02))
+    assert steady["samples_per_s"] == 610.0 and steady["step_ms"] == 98.0
+    assert (steady["before_samples_per_s"], steady["after_samples_per_s"]) == (600.0, 620.0)
+    assert steady["drift"] == pytest.approx(620 / 600 - 1)
+    assert steady["cpu_share"] == 0.97 and steady["other_processes"] == 0.02  # the worse of the two
+    assert "WARNING" not in quiet_note({"limit": steady})
+    slowed = bracket(limit(600.0, 100.0, 0.99, 0.01), limit(450.0, 133.0, 0.99, 0.01))
+    assert "WARNING: the limit changed by -25% across the federation" in quiet_note({"limit": slowed})

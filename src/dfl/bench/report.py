@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from dfl.bench import comm, convergence, exchange, links, overlays, scale
+from dfl.bench.throughput import bracket_note
 from dfl.errors import DflError, run_cli
 
 
@@ -53,7 +54,8 @@ def build_report(folder: Path) -> str:
         limit = tp.get("limit_samples_per_s")
         parts.append(f"{tp['model']} {tp['input_size']}x{tp['input_size']}, batch {tp['batch_size']}, {tp['silos']} silos, "
                      f"{tp['rounds']} rounds, {tp['cores']} cores.\n\n| runtime | samples/s |\n|---|---:|\n"
-                     + (f"| physical limit: one process per core, stepping alone | {limit:.0f} |\n" if limit else "")
+                     + (f"| physical limit: one process per core, stepping alone{bracket_note(tp.get('limit', {}))} | "
+                        f"{limit:.0f} |\n" if limit else "")
                      + f"| one-process simulation ({tp['simulation_threads']} threads) | "
                      f"{tp['simulation_samples_per_s']:.0f} |\n| dfl, one process per silo | {tp['dfl_samples_per_s']:.0f} |\n"
                      + (f"\nRatio dfl / limit: **{tp['ratio_to_limit']:.2f}**\n" if limit else "")

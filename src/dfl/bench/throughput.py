@@ -8,6 +8,8 @@ all processes together (start-up, warm-up and evaluation excluded):
 
 * the physical limit (:func:`physical_limit`): as many processes as cores, one thread each, every one stepping
   its own model alone (no exchange, nothing to wait for), started together for a fixed time, their rates summed;
+  measured right before and right after the federation, whose ratio uses their mean (:func:`bracket`), so a
+  machine that speeds up or slows down during the run shows as the limit's drift instead of skewing the ratio;
 * the same with one process per silo: what sharing the cores between that many processes costs by itself;
 * dfl's federation with links off (:func:`multiprocess`), from the silos' own wall clocks, and again with
   compute slots (``runtime.compute_slots: auto``, :mod:`dfl.slots`: one per core, the silos taking turns);
@@ -50,12 +52,14 @@ import psutil
 import torch
 
 from dfl import delay, mixing, overlay, slots, topology
-from dfl.bench.common import column, federation, silo_rows, synth_sets
+from dfl.bench.common import BASE_CONFIG, column, federation, silo_rows, synth_sets
+from dfl.config import load_config
 from dfl.data import Frames, load_frames, partition
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError, run_cli
 from dfl.flat import FlatMessage, flatten_into
 from dfl.models import build
+from dfl.silodata import prepare_data
 
 log = logging.getLogger(__name__)
 
@@ -243,6 +247,17 @@ def physical_limit(model_name: str, data: Path, *, processes: int, silos: int, i
     return {**summarise_limit(rows, batch_size), "other_processes": others_share(probe, rows)}
 
 
+def bracket(before: dict, after: dict) -> dict:
+    """The limit for a federation timed between two limit runs: their mean rate and step time, both rates and
+    the drift (after / before - 1); the quiet-machine diagnostics are the worse of the two."""
+    rates = before["samples_per_s"], after["samples_per_s"]
+    others = [x for x in (before.get("other_processes"), after.get("other_processes")) if x is not None]
+    return {**after, "samples_per_s": sum(rates) / 2, "step_ms": (before["step_ms"] + after["step_ms"]) / 2,
+            "before_samples_per_s": rates[0], "after_samples_per_s": rates[1], "drift": rates[1] / rates[0] - 1,
+            "cpu_share": min(before["cpu_share"], after["cpu_share"]), "other_processes": max(others, default=None),
+            "per_process_before": before["per_process"]}
+
+
 def others_share(probe: Probe, rows: list[dict]) -> float | None:
     """The share of the machine's core-seconds that processes other than the limit's used while all of them
     stepped (None if the probe missed the window)."""
@@ -390,7 +405,7 @@ def multiprocess(topo_name: str, design: str, model_name: str, data: Path, *, in
     (the start of training with none) to the latest silo's end of the last round.
     """
     sets = {"topology.overlay": design, "links.mode": "none", "model.name": model_name, "model.norm": norm,
-            **synth_sets(data, input_size=input_size, frames=frames, test_frames=32),
+            **synth_sets(data, input_size=input_size, frames=frames, test_frames=TEST_FRAMES),
             "train.rounds": rounds, "train.local_steps": 1, "train.batch_size": batch_size, "eval.every": rounds,
             "checkpoint.every": 0, "runtime.compute_slots": compute_slots}
     with Probe() as probe:
@@ -451,7 +466,8 @@ def format_report(row: dict) -> str:
     lim, over, split, acct = row["limit"], row.get("limit_per_silo"), row["split"], row.get("core_account")
     n, cores = row["silos"], row["limit"]["processes"]
     lines = ["| runtime | processes | samples/s (all together) |", "|---|---:|---:|",
-             f"| physical limit: each process steps alone, one per core | {cores} | {lim['samples_per_s']:.0f} |"]
+             f"| physical limit: each process steps alone, one per core{bracket_note(lim)} | {cores} | "
+             f"{lim['samples_per_s']:.0f} |"]
     if over:
         lines.append(f"| each process steps alone, one per silo (cores shared) | {n} | {over['samples_per_s']:.0f} |")
     lines += [f"| dfl, one process per silo | {n} | {row['dfl_samples_per_s']:.0f} |"]
@@ -491,8 +507,20 @@ def format_report(row: dict) -> str:
     return "\n".join(lines)
 
 
+def bracket_note(lim: dict) -> str:
+    """How the limit was taken: the mean of the runs before and after the federation, when it was."""
+    if "drift" not in lim:
+        return ""
+    return (f" (mean of {lim['before_samples_per_s']:.0f} before and {lim['after_samples_per_s']:.0f} after the "
+            f"federation)")
+
+
 #: Above this share of the cores taken by other processes in a window, the report warns that the numbers are off.
 BUSY = 0.05
+#: Above this change of the limit between before and after the federation, the report warns that the machine drifted.
+DRIFT = 0.05
+#: Test frames of the benchmark's synthetic set (only the federation's one evaluation reads them).
+TEST_FRAMES = 32
 
 
 def quiet_note(row: dict) -> str:
@@ -506,6 +534,9 @@ def quiet_note(row: dict) -> str:
             + ", ".join(f"{v:.1%} of the cores during {k}" for k, v in seen.items()))
     if lim["cpu_share"] < 0.9 or any(v > BUSY for v in seen.values()):
         text += "\nWARNING: the machine was not quiet; other jobs skew these ratios (rerun when it is)"
+    if abs(lim.get("drift", 0.0)) > DRIFT:
+        text += (f"\nWARNING: the limit changed by {lim['drift']:+.0%} across the federation; the machine's speed "
+                 "drifted, so the ratio to their mean is uncertain by about that much (rerun)")
     return text
 
 
@@ -577,11 +608,15 @@ def run(args: argparse.Namespace) -> dict:
     common = {"input_size": args.input_size, "batch_size": args.batch_size, "norm": args.norm}
     env = malloc_env() if not args.no_malloc_tuning else {}
     with tempfile.TemporaryDirectory() as tmp, environ(**env):
-        data = Path(tmp) / "synth"  # the federation writes it; the limit and the simulation read it
+        data = Path(tmp) / "synth"  # made here as the silos would make it; every measurement reads it
+        prepare_data(load_config(BASE_CONFIG, [f"{k}={v}" for k, v in synth_sets(
+            data, input_size=args.input_size, frames=args.frames, test_frames=TEST_FRAMES).items()]), n)
+        before = physical_limit(args.model, data, processes=args.cores, silos=n, seconds=args.limit_s, **common)
         mp_rate, rows, probe = multiprocess(args.topology, args.design, args.model, data, rounds=args.rounds,
                                             frames=args.frames, run_dir=Path(tmp) / "run",
                                             warmup_rounds=args.warmup_rounds, **common)
-        limit = physical_limit(args.model, data, processes=args.cores, silos=n, seconds=args.limit_s, **common)
+        limit = bracket(before, physical_limit(args.model, data, processes=args.cores, silos=n, seconds=args.limit_s,
+                                               **common))
         per_silo = None if args.no_per_silo_limit else physical_limit(args.model, data, processes=n, silos=n,
                                                                       seconds=args.limit_s, **common)
         slots_rate = None
