@@ -49,6 +49,7 @@ def config_identity(cfg) -> dict:
     from dfl.config import to_dict
 
     sections = {k: v for k, v in to_dict(cfg).items() if k in HASHED_SECTIONS}
+    sections["data"].pop("validation", None)  # scored, never trained on: may change on resume, as eval may
     if cfg.comm.compression != "none":  # it changes what silos mix; the rest of comm may change on resume
         sections["comm"] = {"compression": cfg.comm.compression}
     text = json.dumps(sections, sort_keys=True)

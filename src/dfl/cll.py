@@ -29,10 +29,10 @@ import torch
 from dfl import config, metrics, topology
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError, run_cli
-from dfl.evaluate import score
+from dfl.evaluate import Selection, score
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, setup_logging
-from dfl.silodata import capped_test, load_split_for_silos, pooled_train, prepare_data
+from dfl.silodata import capped_test, load_split_for_silos, pooled_train, prepare_data, validation_set
 
 log = logging.getLogger("dfl.cll")
 
@@ -53,6 +53,7 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
     # refused run leaves no empty or half-written run folder behind.
     prepare_data(cfg, num_silos)
     train, test = pooled_train(cfg, num_silos), capped_test(cfg)
+    selection = Selection(validation_set(cfg))
     if test is None:  # local data without a shared test set: every silo's own test set, pooled
         test = load_split_for_silos(cfg, num_silos)[1]
     input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
@@ -80,22 +81,26 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
             # emulated: one central machine computing every step in turn (the silos' clock, no links)
             result = {"step": step, "epoch": step / steps_per_epoch, **score(model, test),
                       "loss": float(np.mean(losses)), "wall_s": e0 - t0 - paused, "emulated_s": cpu_s}
+            selection.offer(model, result)
             sink.write(result)
             losses = []
             log.info("step %d/%d  epoch %.2f  wall %.1f s  RMSE %.4f  EVA %.3f", step, steps, result["epoch"],
                      result["wall_s"], result["rmse"], result["eva"])
             paused += time.monotonic() - e0
     sink.close()
-    save_model(run_dir / "model.pt", model, name=cfg.model.name, input_shape=input_shape,
-               extra={"round": steps, "topology": "cll", "overlay": "none"})
-    summary = {**result, "constant_rmse": metrics.constant_baseline(train.angles, test.angles),
+    result, delivered, how = selection.chosen(result, model)
+    save_model(run_dir / "model.pt", delivered, name=cfg.model.name, input_shape=input_shape,
+               extra={"round": result["step"], "topology": "cll", "overlay": "none"})
+    summary = {**result, **how, "constant_rmse": metrics.constant_baseline(train.angles, test.angles),
                "random_rmse": metrics.random_baseline(train.angles, test.angles, seed=cfg.train.seed),
                "steps": steps, "model": cfg.model.name, "num_parameters": count_parameters(model),
                "num_frames": len(train)}
     tmp = run_dir / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, run_dir / "summary.json")
-    log.info("done: RMSE %.4f (constant baseline %.4f) after %d steps; run in %s", summary["rmse"],
+    chosen = f" at step {summary['step']}, the best of validation RMSE {summary['val_rmse']:.4f}" \
+        if summary["selected_by"] == "validation" else ""
+    log.info("done: RMSE %.4f%s (constant baseline %.4f) after %d steps; run in %s", summary["rmse"], chosen,
              summary["constant_rmse"], steps, run_dir)
     return summary
 

@@ -89,6 +89,9 @@ class DataConfig:
     root: str = "data/synth"
     train: str = "training"  # relative to root
     test: str = "testing"
+    # frames held out from training (other sequences than data.train's), relative to root, or null: scored at every
+    # evaluation (val_rmse), and the run delivers the evaluated model that scored best on them (model.pt, summary)
+    validation: str | None = None
     # by_sequence | iid | dirichlet: one folder split among silos (emulation on one machine);
     # local: each silo's data is its own folder (data.silos, or a {rank}/{name} placeholder in data.root),
     # holding data.train (and data.test, its own test set); a silo never opens another silo's files
@@ -116,6 +119,9 @@ class DataConfig:
                 raise DflError("data.silos must list one folder per silo")
         elif self.silos is not None:
             raise DflError(f"data.silos is only for data.partition local (got partition {self.partition!r})")
+        if self.validation is not None and (self.partition == "local" or self.format == "synth"):
+            raise DflError(f"data.validation {self.validation!r}: a validation folder is read beside data.train under "
+                           "data.root; it needs recorded data in one folder (not data.partition local, not format synth)")
         _choice("data.channels", self.channels, (1, 3))
         _positive("data.alpha", self.alpha)
         if self.input_size < 16:

@@ -14,6 +14,8 @@ both clocks.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 import torch.distributed as dist
@@ -135,3 +137,32 @@ def recalibrate_batchnorm(model: nn.Module, frames: Frames | None, *, weight: fl
         packed = torch.zeros(moments_size(model), dtype=torch.float64)
     dist.all_reduce(packed, group=group)
     install_moments(model, packed)
+
+
+class Selection:
+    """Which evaluated model a run delivers: the last one, or with ``data.validation`` the one whose RMSE on those
+    held-out frames was lowest (the first such, on a tie). The test set plays no part in the choice.
+
+    Args:
+        validation: The validation frames, or None to deliver the last evaluation.
+    """
+
+    def __init__(self, validation: Frames | None) -> None:
+        self.validation = validation
+        self.best: tuple[dict, nn.Module] | None = None
+
+    def offer(self, model: nn.Module, result: dict) -> None:
+        """Score ``model`` on the validation frames into ``result`` (``val_rmse``, ``val_eva``); keep it if best."""
+        if self.validation is None:
+            return
+        scored = score(model, self.validation)
+        result["val_rmse"], result["val_eva"] = scored["rmse"], scored["eva"]
+        if self.best is None or scored["rmse"] < self.best[0]["val_rmse"]:
+            self.best = (dict(result), copy.deepcopy(model))
+
+    def chosen(self, last: dict, model: nn.Module) -> tuple[dict, nn.Module, dict]:
+        """The delivered evaluation and model, and what the summary adds to say how they were chosen."""
+        if self.best is None:
+            return last, model, {"selected_by": "last"}
+        result, best = self.best
+        return result, best, {"selected_by": "validation", "final": last}

@@ -246,6 +246,9 @@ def table(args: argparse.Namespace) -> int:
         for method in methods:
             s = results[(model, method, main_topo, None)]
             budget = f"{s['steps']} steps" if method == "cll" else f"{s['rounds']} rounds"
+            if s.get("selected_by") == "validation":  # the delivered model is an earlier evaluation's
+                at = s["step"] if method == "cll" else s["round"] + 1
+                budget += f"; best on validation at {at:,} (last: {s['final']['rmse']:.4f})"
             main_rows.append({"method": f"{names[model]} {method.upper()}", "rmse": s["rmse"], "eva": s.get("eva"),
                               "per_silo_rmse": s.get("per_silo_rmse"), "parameters": s["num_parameters"],
                               "budget": budget, "emulated_s": s.get("emulated_s"), "seconds": s.get("seconds"),

@@ -35,14 +35,14 @@ from dfl.comm import PeerFailure, problem_with, wait_for
 from dfl.delay import DelayParams
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import DflError
-from dfl.evaluate import federated_average, predict, recalibrate_batchnorm, score
+from dfl.evaluate import Selection, federated_average, predict, recalibrate_batchnorm, score
 from dfl.flat import FlatMessage, flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.runlog import JsonlSink, name_process, setup_logging
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.silo import init_process_group, resolve_config, set_exit_record, write_summary
-from dfl.silodata import capped_test, prepare_data, silo_frames
+from dfl.silodata import capped_test, prepare_data, silo_frames, validation_set
 
 log = logging.getLogger("dfl.sfl")
 SERVER = 0
@@ -114,6 +114,7 @@ class Federation:
         else:
             self.weights = {k: 1.0 / self.num_silos for k in range(1, world)}
         self.test = capped_test(cfg)
+        self.selection = Selection(validation_set(cfg) if self.rank == SERVER else None)  # the server scores
         domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
         self.domain = None if domains is None or rank == SERVER else domains[rank - 1]
         self.has_domains = domains is not None
@@ -230,6 +231,7 @@ class Federation:
             if self.has_domains:
                 result["per_silo_rmse"], result["per_silo_eva"] = from_sums(packed.numpy())
             result.update({"consensus": 0.0, "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]})
+            self.selection.offer(model, result)
             self.log.write(result)
             self.last_eval = result
             self.averaged = model
@@ -261,11 +263,12 @@ class Federation:
                 self.evaluate(r, row)
         dist.barrier(group=self.group)
         if self.rank == SERVER:
-            save_model(self.run_dir / "model.pt", self.averaged, name=cfg.model.name, input_shape=self.input_shape,
-                       extra={"round": cfg.train.rounds - 1, "topology": self.topo.name, "overlay": "star"})
+            result, model, how = self.selection.chosen(self.last_eval, self.averaged)
+            save_model(self.run_dir / "model.pt", model, name=cfg.model.name, input_shape=self.input_shape,
+                       extra={"round": result["round"], "topology": self.topo.name, "overlay": "star"})
             constant = metrics.rmse(self.test.angles, np.full(len(self.test), self.train_mean))
-            write_summary(self.run_dir, self.last_eval, constant, cycle_ms=self.round_ms,
-                          num_silos=self.num_silos, cfg=cfg, num_parameters=count_parameters(self.model))
+            write_summary(self.run_dir, result, constant, cycle_ms=self.round_ms, num_silos=self.num_silos, cfg=cfg,
+                          num_parameters=count_parameters(self.model), selection=how)
 
 
 def refuse_dfl_only(cfg) -> None:

@@ -118,13 +118,13 @@ from dfl.comm import Mixer, PeerFailure, build_overlay, gloo_reason
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
 from dfl import metrics
-from dfl.evaluate import federated_average, predict, recalibrate_batchnorm, score
+from dfl.evaluate import Selection, federated_average, predict, recalibrate_batchnorm, score
 from dfl.flat import flatten_into, local_parameters
 from dfl.links import LinkLayer
 from dfl.models import build, count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.runlog import JsonlSink, exit_record_path, name_process, setup_logging, write_exit_record
-from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames
+from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames, validation_set
 
 gc.freeze()
 if _GC_WAS_ENABLED:
@@ -237,6 +237,7 @@ class Silo:
             self.test = capped_test(cfg)
             domains = domain_indices(cfg, self.test, [sequence_names(train_all, p) for p in parts])
             self.domain = None if domains is None else domains[rank]
+        self.selection = Selection(validation_set(cfg) if rank == 0 else None)  # rank 0 scores the federated model
         _mark("data_read")
         self.train_mean, self.constant_rmse = self._baseline()
         lam = cfg.eval.silos
@@ -366,14 +367,16 @@ class Silo:
                            "wall_s": row["wall_s"], "emulated_s": row["emulated_s"]})
             if epsilons is not None:  # DP-SGD: what each silo has spent so far, at train.dp.delta
                 result.update({"epsilon": epsilons, "epsilon_max": max(epsilons), "delta": cfg.train.dp.delta})
+            self.selection.offer(model, result)
             self.global_log.write(result)
             self.tb.evaluation(result)
             self.last_eval = result
             self.averaged = model
             per_silo = "" if "per_silo_rmse" not in result else f"  per-silo {result['per_silo_rmse']:.4f}"
-            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s  local %.4f  consensus %.2e",
+            val = "" if "val_rmse" not in result else f"  validation {result['val_rmse']:.4f}"
+            log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s%s  local %.4f  consensus %.2e",
                      round + 1, cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"], result["eva"],
-                     per_silo, result["local_rmse"], consensus)
+                     per_silo, val, result["local_rmse"], consensus)
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
 
@@ -424,28 +427,37 @@ class Silo:
                                                         "topology": self.topo.name, "overlay": self.cfg.topology.overlay})
 
     def finish(self) -> None:
-        """Write the averaged model and a summary beside the metrics."""
-        save_model(self.run_dir / "model.pt", self.averaged, name=self.cfg.model.name, input_shape=self.input_shape,
-                   extra={"round": self.last_eval["round"], "topology": self.topo.name,
-                          "overlay": self.cfg.topology.overlay})
-        write_summary(self.run_dir, self.last_eval, self.constant_rmse, cycle_ms=self.cycle_ms,
-                      num_silos=self.world, cfg=self.cfg, num_parameters=self.identity["num_parameters"])
+        """Write the averaged model (the last evaluated, or the best on data.validation) and a summary beside the metrics."""
+        result, model, how = self.selection.chosen(self.last_eval, self.averaged)
+        save_model(self.run_dir / "model.pt", model, name=self.cfg.model.name, input_shape=self.input_shape,
+                   extra={"round": result["round"], "topology": self.topo.name, "overlay": self.cfg.topology.overlay})
+        write_summary(self.run_dir, result, self.constant_rmse, cycle_ms=self.cycle_ms, num_silos=self.world,
+                      cfg=self.cfg, num_parameters=self.identity["num_parameters"], selection=how)
         self.lock.release()
 
 
 def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle_ms: float,
-                  num_silos: int, cfg: config.Config, num_parameters: int) -> dict:
-    """Write ``summary.json`` (final metrics beside the constant baseline) and log it."""
+                  num_silos: int, cfg: config.Config, num_parameters: int, selection: dict | None = None) -> dict:
+    """Write ``summary.json`` (the delivered model's metrics beside the constant baseline) and log it.
+
+    Args:
+        last_eval: The evaluation of the model the run delivers (the last, or the best on data.validation).
+        selection: How it was chosen (:meth:`dfl.evaluate.Selection.chosen`): ``selected_by`` and, for a
+            validation choice, the ``final`` evaluation.
+    """
     summary = {**last_eval, "constant_rmse": constant_rmse,
                "cycle_time_ms": cycle_ms, "num_silos": num_silos, "rounds": cfg.train.rounds,
-               "model": cfg.model.name, "num_parameters": num_parameters}
+               "model": cfg.model.name, "num_parameters": num_parameters, **(selection or {"selected_by": "last"})}
     tmp = run_dir / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, run_dir / "summary.json")
     per_silo = "" if summary.get("per_silo_rmse") is None else f", per-silo {summary['per_silo_rmse']:.4f}"
-    log.info("done: RMSE %.4f%s (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
-             summary["rmse"], per_silo, summary["constant_rmse"], cfg.train.rounds, summary["wall_s"],
-             summary["emulated_s"], run_dir)
+    chosen = "" if summary["selected_by"] != "validation" else \
+        f" at round {summary['round'] + 1}, the best of validation RMSE {summary['val_rmse']:.4f} (last round " \
+        f"{summary['final']['rmse']:.4f})"
+    log.info("done: RMSE %.4f%s%s (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
+             summary["rmse"], per_silo, chosen, summary["constant_rmse"], cfg.train.rounds,
+             summary.get("final", summary)["wall_s"], summary.get("final", summary)["emulated_s"], run_dir)
     return summary
 
 

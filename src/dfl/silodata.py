@@ -70,6 +70,8 @@ def prepare_data(cfg: config.Config, num_silos: int) -> None:
                        size=cfg.data.input_size, seed=cfg.data.synth_seed, test_frames=cfg.data.synth_test_frames)
     read_split(cfg, cfg.data.train)
     read_split(cfg, cfg.data.test)
+    if cfg.data.validation is not None:
+        read_split(cfg, cfg.data.validation)
 
 
 def silo_frames(cfg: config.Config, rank: int, num_silos: int,
@@ -105,6 +107,11 @@ def capped_test(cfg: config.Config) -> Frames | None:
     if is_local(cfg):
         return None if cfg.eval.shared_test is None else _capped(cfg, _load(cfg, Path(cfg.eval.shared_test)))
     return _capped(cfg, read_split(cfg, cfg.data.test))
+
+
+def validation_set(cfg: config.Config) -> Frames | None:
+    """``data.root/data.validation``, capped like the test set, or None where the config names none."""
+    return None if cfg.data.validation is None else _capped(cfg, read_split(cfg, cfg.data.validation))
 
 
 def own_test(cfg: config.Config, rank: int, labels: list[str] | tuple[str, ...] | None = None) -> Frames | None:
@@ -198,7 +205,10 @@ def preflight(cfg: config.Config, num_silos: int) -> None:
                        f"{cfg.data.test}/")
     if cfg.data.format == "synth":
         return  # generated on first use
-    for key, split in (("data.train", cfg.data.train), ("data.test", cfg.data.test)):
+    splits = [("data.train", cfg.data.train), ("data.test", cfg.data.test)]
+    if cfg.data.validation is not None:
+        splits.append(("data.validation", cfg.data.validation))
+    for key, split in splits:
         path = root / split
         if not path.exists():
             raise DflError(f"{key}: {path} does not exist (data.root {root})")
