@@ -15,7 +15,10 @@ import torch
 
 from dfl import cll, config
 from dfl.errors import DflError
+from dfl.evaluate import score
+from dfl.models import load_model
 from dfl.runlog import read_jsonl
+from dfl.silodata import read_split
 
 from conftest import REPO, SQUARE, errors, torchrun
 
@@ -52,6 +55,10 @@ def check_selection(run_dir, key: str, last: int) -> dict:
     assert summary["final"][key] == last and summary["final"]["rmse"] == rows[-1]["rmse"]
     saved = torch.load(run_dir / "model.pt", weights_only=True)
     assert saved["round"] == best[key], {k: v for k, v in saved.items() if k != "state_dict"}
+    # and the weights are that evaluation's: the saved model scores the chosen row's test RMSE again
+    model, _ = load_model(run_dir / "model.pt")
+    test = read_split(config.load_config(run_dir / "config.yaml"), "testing")
+    assert score(model, test)["rmse"] == pytest.approx(best["rmse"], rel=1e-5)
     return summary
 
 
@@ -60,6 +67,9 @@ def test_dfl_delivers_the_round_best_on_validation(held_out, tmp_path):
     proc = torchrun(4, *sets(held_out, run_dir, 12))
     assert proc.returncode == 0, errors(proc)
     check_selection(run_dir, "round", 11)
+    from dfl.status import read_status
+
+    assert read_status(run_dir)["state"] == "finished"  # by its last evaluation, whichever round it delivers
 
 
 def test_sfl_delivers_the_round_best_on_validation(held_out, tmp_path):
@@ -88,6 +98,9 @@ def test_without_validation_the_last_evaluation_is_delivered(held_out, tmp_path)
 @pytest.mark.parametrize("setting, message", [
     (["data.format=synth"], "data.validation 'validation': a validation folder is read beside data.train"),
     (["data.partition=local", "data.silos=[a, b, c, d]"], "not data.partition local"),
+    (["data.validation=testing"], "must be a folder of its own under data.root, not data.train"),
+    (["data.validation=./training/"], "must be a folder of its own"),
+    (["data.validation=."], "must be a folder of its own"),
 ])
 def test_validation_needs_recorded_data_in_one_folder(held_out, tmp_path, setting, message):
     with pytest.raises(DflError, match=message):

@@ -119,6 +119,10 @@ class DataConfig:
                 raise DflError("data.silos must list one folder per silo")
         elif self.silos is not None:
             raise DflError(f"data.silos is only for data.partition local (got partition {self.partition!r})")
+        if self.validation is not None and os.path.normpath(self.validation) in ("", ".", *(
+                os.path.normpath(split) for split in (self.train, self.test))):
+            raise DflError(f"data.validation {self.validation!r}: must be a folder of its own under data.root, "
+                           f"not data.train ({self.train!r}), data.test ({self.test!r}) or data.root itself")
         if self.validation is not None and (self.partition == "local" or self.format == "synth"):
             raise DflError(f"data.validation {self.validation!r}: a validation folder is read beside data.train under "
                            "data.root; it needs recorded data in one folder (not data.partition local, not format synth)")

@@ -251,7 +251,8 @@ def table(args: argparse.Namespace) -> int:
                 budget += f"; best on validation at {at:,} (last: {s['final']['rmse']:.4f})"
             main_rows.append({"method": f"{names[model]} {method.upper()}", "rmse": s["rmse"], "eva": s.get("eva"),
                               "per_silo_rmse": s.get("per_silo_rmse"), "parameters": s["num_parameters"],
-                              "budget": budget, "emulated_s": s.get("emulated_s"), "seconds": s.get("seconds"),
+                              "budget": budget, "emulated_s": s.get("final", s).get("emulated_s"),
+                              "seconds": s.get("seconds"),
                               "run": str(dirs[(model, method, main_topo, None)])})
     times = [r["emulated_s"] for r in main_rows if r.get("emulated_s")]
     time_budget_s = min(times) if times else 0.0
@@ -262,7 +263,7 @@ def table(args: argparse.Namespace) -> int:
         "topologies": [{"model": names[m], "topology": Path(t).stem, "silos": results[(m, "dfl", t, None)]["num_silos"],
                         "rmse": results[(m, "dfl", t, None)]["rmse"],
                         "per_silo_rmse": results[(m, "dfl", t, None)].get("per_silo_rmse"),
-                        "emulated_s": results[(m, "dfl", t, None)]["emulated_s"],
+                        "emulated_s": results[(m, "dfl", t, None)].get("final", results[(m, "dfl", t, None)])["emulated_s"],
                         "cycle_time_ms": results[(m, "dfl", t, None)]["cycle_time_ms"]}
                        for m in models for t in topologies if "dfl" in methods],
         "norms": [{"model": names[m], "norm": n,

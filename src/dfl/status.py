@@ -128,7 +128,7 @@ def read_status(run_dir: str | os.PathLike, *, now: float | None = None) -> dict
         state, detail = "running", f"pid {pid}"
     elif failure is not None:
         state, detail = "failed", failure.get("first_failure", "")
-    elif summary is not None and summary.get("round") == rounds - 1:
+    elif summary is not None and summary.get("final", summary).get("round") == rounds - 1:  # the last evaluation's
         state, detail = "finished", ""
     elif records:
         name, record = min(records.items(), key=lambda item: item[1].get("time", 0.0))
