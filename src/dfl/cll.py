@@ -85,8 +85,7 @@ def train_cll(cfg: config.Config, *, steps: int | None = None, eval_every: int |
             sink.write(result)
             losses = []
             log.info("step %d/%d  epoch %.2f  wall %.1f s  RMSE %.4f  EVA %.3f%s", step, steps, result["epoch"],
-                     result["wall_s"], result["rmse"], result["eva"],
-                     f"  validation {result['val_rmse']:.4f}" if "val_rmse" in result else "")
+                     result["wall_s"], result["rmse"], result["eva"], Selection.note(result))
             paused += time.monotonic() - e0
     sink.close()
     result, delivered, how = selection.chosen(result, model)

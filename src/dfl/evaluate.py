@@ -160,6 +160,11 @@ class Selection:
         if self.best is None or scored["rmse"] < self.best[0]["val_rmse"]:
             self.best = (dict(result), copy.deepcopy(model))
 
+    @staticmethod
+    def note(result: dict) -> str:
+        """The validation RMSE for an evaluation's log line, or nothing where none was scored."""
+        return f"  validation {result['val_rmse']:.4f}" if "val_rmse" in result else ""
+
     def chosen(self, last: dict, model: nn.Module) -> tuple[dict, nn.Module, dict]:
         """The delivered evaluation and model, and what the summary adds to say how they were chosen."""
         if self.best is None:

@@ -236,9 +236,8 @@ class Federation:
             self.last_eval = result
             self.averaged = model
             per_silo = f"  per-silo {result['per_silo_rmse']:.4f}" if self.has_domains else ""
-            val = f"  validation {result['val_rmse']:.4f}" if "val_rmse" in result else ""
             log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s%s", r + 1, cfg.train.rounds,
-                     row["wall_s"], row["emulated_s"], result["rmse"], result["eva"], per_silo, val)
+                     row["wall_s"], row["emulated_s"], result["rmse"], result["eva"], per_silo, Selection.note(result))
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
 

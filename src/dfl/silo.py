@@ -373,10 +373,9 @@ class Silo:
             self.last_eval = result
             self.averaged = model
             per_silo = "" if "per_silo_rmse" not in result else f"  per-silo {result['per_silo_rmse']:.4f}"
-            val = "" if "val_rmse" not in result else f"  validation {result['val_rmse']:.4f}"
             log.info("round %d/%d  wall %.1f s  emulated %.2f s  RMSE %.4f  EVA %.3f%s%s  local %.4f  consensus %.2e",
                      round + 1, cfg.train.rounds, row["wall_s"], row["emulated_s"], result["rmse"], result["eva"],
-                     per_silo, val, result["local_rmse"], consensus)
+                     per_silo, Selection.note(result), result["local_rmse"], consensus)
         dist.barrier(group=self.group)
         self.links.pause(time.monotonic() - t0)
 
@@ -437,7 +436,7 @@ class Silo:
 
 
 def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle_ms: float,
-                  num_silos: int, cfg: config.Config, num_parameters: int, selection: dict | None = None) -> dict:
+                  num_silos: int, cfg: config.Config, num_parameters: int, selection: dict) -> dict:
     """Write ``summary.json`` (the delivered model's metrics beside the constant baseline) and log it.
 
     Args:
@@ -447,7 +446,7 @@ def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle
     """
     summary = {**last_eval, "constant_rmse": constant_rmse,
                "cycle_time_ms": cycle_ms, "num_silos": num_silos, "rounds": cfg.train.rounds,
-               "model": cfg.model.name, "num_parameters": num_parameters, **(selection or {"selected_by": "last"})}
+               "model": cfg.model.name, "num_parameters": num_parameters, **selection}
     tmp = run_dir / ".summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, run_dir / "summary.json")
