@@ -63,6 +63,26 @@ def checkpointed_params(run_dir: Path, round: int, silos: int):
                                 weights_only=True)["params"].numpy() for r in range(silos)])
 
 
+def silos_under(proc: subprocess.Popen, ready, *, what: str, silos: int = 4, timeout_s: float = 240,
+                poll_s: float = 0.5) -> list:
+    """Wait until ``ready()`` while ``proc`` runs (failing the test if it exits or ``timeout_s`` passes), then return
+    every process below it (psutil), after checking that ``silos`` of them are the silos, by name."""
+    import time
+
+    import psutil
+
+    deadline = time.monotonic() + timeout_s
+    while not ready():
+        assert proc.poll() is None, proc.communicate()[1][-2000:]
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(what)
+        time.sleep(poll_s)
+    below = psutil.Process(proc.pid).children(recursive=True)
+    assert sorted(p.name() for p in below if p.name().startswith("silo_")) == [f"silo_{r:02d}" for r in range(silos)]
+    return below
+
+
 def errors(proc: subprocess.CompletedProcess) -> str:
     """The silos' own error lines from a torchrun run (torchrun's report buries them)."""
     lines = [line for line in proc.stderr.splitlines() if "error:" in line or "ERROR" in line]

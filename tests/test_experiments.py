@@ -6,12 +6,11 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import psutil
 import pytest
 
-from conftest import REPO
+from conftest import REPO, silos_under
 
 pytestmark = pytest.mark.slow
 SQUARE = REPO / "tests" / "data" / "square.gml"
@@ -58,15 +57,8 @@ def test_a_signal_to_the_table_runner_alone_stops_the_cell_it_is_running(tmp_pat
                         "--set", "links.core_gbps=0.03")  # about 0.3 s a round: the cell runs for minutes
     runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     cell = tmp_path / "results" / "runs" / "dronet-dfl-square"
-    deadline = time.monotonic() + 180
-    while not list((cell / "silos").glob("silo_*.jsonl")):  # written once every silo is set up
-        assert runner.poll() is None, runner.communicate()[1][-2000:]
-        if time.monotonic() > deadline:
-            runner.kill()
-            pytest.fail("the cell's silos never started")
-        time.sleep(0.5)
-    below = psutil.Process(runner.pid).children(recursive=True)
-    assert sorted(p.name() for p in below if p.name().startswith("silo_")) == [f"silo_{r:02d}" for r in range(4)]
+    below = silos_under(runner, lambda: list((cell / "silos").glob("silo_*.jsonl")),  # once every silo is set up
+                        what="the cell's silos never started", timeout_s=180)
     runner.send_signal(sig)
     _, stderr = runner.communicate(timeout=120)
     if sig == signal.SIGTERM:

@@ -11,7 +11,7 @@ import torch
 
 from dfl.runlog import read_jsonl
 
-from conftest import REPO, SQUARE, checkpointed_params, errors, torchrun
+from conftest import REPO, SQUARE, checkpointed_params, errors, silos_under, torchrun
 
 pytestmark = pytest.mark.slow
 
@@ -191,15 +191,9 @@ def test_sigterm_to_dfl_run_stops_every_silo_and_the_run_resumes(synth4, tmp_pat
             "data.synth_test_frames=32", "model.name=dronet", "train.rounds=30", "eval.every=10",
             "checkpoint.every=5", "links.core_gbps=0.03", "comm.timeout_s=20", f"output.dir={run_dir}"]
     proc = dfl_run("run", str(REPO / "launch" / "demo.yaml"), *[x for kv in sets for x in ("--set", kv)])
-    deadline = time.monotonic() + 240
-    while not ((run_dir / "config.yaml").exists() and (dfl_status(run_dir)["slowest_round"] or 0) >= 6):
-        assert proc.poll() is None, proc.communicate()[1][-2000:]
-        if time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail("the federation never reached round 6")
-        time.sleep(1.0)
-    below = psutil.Process(proc.pid).children(recursive=True)
-    assert sorted(p.name() for p in below if p.name().startswith("silo_")) == [f"silo_{r:02d}" for r in range(4)]
+    below = silos_under(proc, lambda: (run_dir / "config.yaml").exists()
+                        and (dfl_status(run_dir)["slowest_round"] or 0) >= 6,
+                        what="the federation never reached round 6", poll_s=1.0)
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, stderr[-2000:]
