@@ -7,7 +7,7 @@ STAMP   := .venv/.installed
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml src/dfl/_xxh3.c
 	python3 -m venv .venv
 	$(PY) -m pip install --quiet --upgrade pip
 	# Pin torch first: the CPU wheel lies on this disk; an unpinned torch pulls a CUDA build.

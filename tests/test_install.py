@@ -59,7 +59,8 @@ def wheel(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src-copy"
     src.mkdir()
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build")
+    # *.so: the editable install's in-place build of dfl._xxh3; the wheel must compile its own
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build", "*.so")
     for name in SOURCES:
         if (REPO / name).is_dir():
             shutil.copytree(REPO / name, src / name, ignore=ignore)
@@ -107,6 +108,14 @@ def test_wheel_holds_every_module_and_the_builtin_files(wheel):
     for folder, pattern in BUILTIN.items():
         files = sorted(p.name for p in (REPO / folder).glob(pattern))
         assert files and all(f"dfl/{folder}/{f}" in names for f in files), (folder, files)
+
+
+def test_wheel_carries_the_compiled_receive_check(wheel, venv, away):
+    names = zipfile.ZipFile(wheel).namelist()
+    assert any(n.startswith("dfl/_xxh3") and n.endswith(".so") for n in names), names
+    code = "import dfl.flat as f; print(f.KERNEL.__file__, f.KERNEL.isa())"
+    where, isa = run([venv / "bin" / "python", "-c", code], cwd=away).stdout.split()
+    assert venv in Path(where).parents and isa in ("avx2", "scalar")
 
 
 def test_installed_dfl_is_the_wheel(venv, away):

@@ -22,6 +22,12 @@ faster than CRC-32C and 10x faster than zlib's CRC-32 on a 1.26 MB message
 here); CRC-32C (google-crc32c, SSE4.2/ARMv8 instructions) where only that is
 installed, zlib's CRC-32 otherwise. Every silo of one install picks the same one
 (:data:`DEFAULT_CHECKSUM`); any silo verifies every kind it has a package for.
+
+A receiver checks a float32 message's XXH3 and that every value is finite, and
+mixes it, in one read of the payload with dfl's C extension (:data:`KERNEL`,
+``dfl._xxh3``, built at install; :meth:`FlatMessage.mix_received`) instead of three
+passes; the results are the same bit for bit, and without a compiler dfl makes the
+separate passes.
 """
 
 from __future__ import annotations
@@ -84,6 +90,44 @@ IMPLEMENTATIONS: dict[str, Callable[[memoryview], int] | None] = {"crc32": zlib.
 DEFAULT_CHECKSUM = "xxh3" if IMPLEMENTATIONS["xxh3"] else "crc32c" if _fast_crc32c() else "crc32"
 
 
+def _kernel():
+    """dfl's compiled XXH3-and-finiteness pass (src/dfl/_xxh3.c), or None where it was not built."""
+    try:
+        from dfl import _xxh3
+    except ImportError:
+        return None
+    return _xxh3
+
+
+#: The compiled one-pass receive check and mix, or None (not built: no C compiler at install). It serves
+#: received XXH3 messages only, alongside the xxhash package that senders and every other XXH3 go through.
+KERNEL = _kernel() if IMPLEMENTATIONS["xxh3"] else None
+KERNEL_MIN_BYTES = 241  # XXH3 hashes shorter inputs by other rules, which only the package implements
+
+
+def _mixes_as_torch(kernel) -> bool:
+    """Whether the kernel's mix rounds exactly as ``Tensor.lerp_`` on this host (checked once, at import).
+
+    It uses fused multiply-adds, as torch's vectorised lerp does; were torch's build to round otherwise,
+    the process runtime and the one-process simulation would drift apart, so the Mixer then checks in
+    one pass and mixes with torch.
+    """
+    if kernel is None:
+        return False
+    rng = torch.Generator().manual_seed(0)
+    for n, weight in ((1021, 0.5), (1021, 1 / 3), (333, 0.7), (64, 0.25), (4099, 1 / 11)):
+        base, box = torch.randn(n, generator=rng) * 3, torch.randn(n, generator=rng)
+        expected = base.clone().lerp_(box, weight)
+        kernel.mix_checked(base.numpy().data, box.numpy().data, weight)
+        if not torch.equal(box, expected):
+            return False
+    return True
+
+
+#: Whether :meth:`FlatMessage.mix_received` may check and mix a received message in one pass.
+MIX_IN_ONE_PASS = _mixes_as_torch(KERNEL)
+
+
 def available_checksums() -> list[str]:
     """The algorithms this install can compute, in :data:`CHECKSUMS` order."""
     return [name for name in CHECKSUMS if IMPLEMENTATIONS[name] is not None]
@@ -111,6 +155,7 @@ class Sealed:
     _finite_view: torch.Tensor
     _payload_bytes: memoryview
     _header_np: np.ndarray
+    _one_pass = False  # True where the checksum's bytes are exactly the float32 values tested for finiteness
 
     def _init_checks(self, checksum: str | None) -> None:
         self.checksum_name = DEFAULT_CHECKSUM if checksum is None else checksum
@@ -138,6 +183,15 @@ class Sealed:
         name = self._checksum_name if name is None else name
         return CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
 
+    def verify(self, name: str) -> tuple[int, bool]:
+        """The checksum field under ``name`` and whether every payload value is finite: :meth:`checksum` and
+        :meth:`all_finite`, in one pass over the payload where :data:`KERNEL` applies (XXH3, a float32
+        payload over 240 bytes), in two otherwise."""
+        if name == "xxh3" and self._one_pass and KERNEL is not None:
+            value, finite = KERNEL.xxh3_64_finite(self._payload_bytes)
+            return CHECKSUMS["xxh3"] * KIND_SCALE + (value & 0xFFFFFFFF), finite
+        return self.checksum(name), self.all_finite()
+
     def all_finite(self) -> bool:
         """Whether every payload value is finite, without allocating.
 
@@ -158,6 +212,11 @@ class Sealed:
 
     def read_header(self) -> dict[str, float]:
         return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
+
+
+#: A FlatMessage's attributes that belong to its buffer, traded by :meth:`FlatMessage.take_storage`.
+_STORAGE = ("buffer", "payload", "params", "tracker", "header", "_payload_np", "_payload_bytes", "_header_np",
+            "_finite_view", "_param_views")
 
 
 class FlatMessage(Sealed):
@@ -192,11 +251,56 @@ class FlatMessage(Sealed):
         self._payload_bytes = self._payload_np.data
         self._header_np = self.header.numpy()
         self._finite_view = self.payload
+        self._one_pass = self._payload_bytes.nbytes >= KERNEL_MIN_BYTES
         self._init_checks(checksum)
+        # The model parameters living in this buffer (flatten_into), their (offset, shape), and views of that
+        # layout into this buffer: take_storage moves a model between buffers by re-pointing them.
+        self._bound: list[nn.Parameter] = []
+        self._layout: list[tuple[int, torch.Size]] = []
+        self._param_views: list[torch.Tensor] = []
 
     @property
     def nbytes(self) -> int:
         return self.buffer.numel() * 4
+
+    # ------------------------------------------------------------------ one-pass receive (Mixer)
+
+    def can_mix_received(self) -> bool:
+        """Whether :meth:`mix_received` checks and mixes this message in one pass (else: verify, then lerp)."""
+        return MIX_IN_ONE_PASS and self._one_pass and KERNEL is not None
+
+    def mix_received(self, base: FlatMessage, weight: float, name: str) -> tuple[int, bool]:
+        """Check this received message and mix it with ``base`` into this message's own buffer.
+
+        Returns :meth:`verify`'s answer under the checksum ``name`` for the payload as received (checksum
+        field, all finite); the payload then holds ``base.payload.lerp(payload, weight)``, bit for bit,
+        whatever the answer (on a refusal the caller drops it). One pass for XXH3 where
+        :meth:`can_mix_received`, else :meth:`verify` and then torch's lerp. ``base`` is only read, so
+        it may be a message still being sent.
+        """
+        if name == "xxh3" and self.can_mix_received():
+            value, finite = KERNEL.mix_checked(base._payload_bytes, self._payload_bytes, weight)
+            return CHECKSUMS["xxh3"] * KIND_SCALE + (value & 0xFFFFFFFF), finite
+        answer = self.verify(name)
+        torch.lerp(base.payload, self.payload, weight, out=self.payload)
+        return answer
+
+    def share_layout(self, model_message: FlatMessage) -> None:
+        """Make views shaped like ``model_message``'s parameters into this buffer, once, for :meth:`take_storage`."""
+        assert (self.num_params, self.copies) == (model_message.num_params, model_message.copies)
+        self._param_views = [self.params[at : at + math.prod(shape)].view(shape) for at, shape in model_message._layout]
+
+    def take_storage(self, other: FlatMessage) -> None:
+        """Trade buffers with ``other`` (made by :meth:`share_layout`): this message's payload becomes what
+        ``other`` held, and the model parameters bound to it (:func:`flatten_into`) now live in that memory.
+        No data is copied; a few dozen ``Parameter.data`` assignments re-point the model."""
+        assert (self.num_params, self.copies) == (other.num_params, other.copies)
+        for name in _STORAGE:
+            mine, theirs = getattr(self, name), getattr(other, name)
+            setattr(self, name, theirs)
+            setattr(other, name, mine)
+        for p, view in zip(self._bound, self._param_views):
+            p.data = view
 
 
 def shared_parameters(model: nn.Module) -> list[nn.Parameter]:
@@ -229,5 +333,8 @@ def flatten_into(model: nn.Module, *, copies: int = 1) -> FlatMessage:
             view = msg.params[offset : offset + n].view_as(p)
             view.copy_(p)
             p.data = view
+            msg._layout.append((offset, p.shape))
+            msg._param_views.append(view)
             offset += n
+    msg._bound = params
     return msg
