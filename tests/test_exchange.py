@@ -212,7 +212,8 @@ def allocation_worker(rank, world, out_dir):
         for name in names:
             rounds(name, ROUNDS, last=name == names[-1])
     result["torch_allocs"] = [(e.name, e.cpu_memory_usage) for e in prof.events() if e.cpu_memory_usage > 0]
-    result["same_buffers"] = buffer_pointers(mixer) == pointers
+    # the same buffers (one-pass mixing trades the model's buffer with received ones, never makes a new one)
+    result["same_buffers"] = sorted(buffer_pointers(mixer)) == sorted(pointers)
     (Path(out_dir) / f"alloc_{rank}.json").write_text(json.dumps(result))
 
 
@@ -252,7 +253,8 @@ def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
     assert exchange.main(["--topology", str(gml), "--params", "2000", "--rounds", "4", "--block", "2",
                           "--out", str(out)]) == 0
     rows = json.loads(out.read_text())
-    assert [r["checksum"] for r in rows] == available_checksums()
+    # with dfl's one-pass check built, XXH3 is timed a second time as the two passes an install without it makes
+    assert [r["checksum"] for r in rows] == available_checksums() + [exchange.TWO_PASS] * (flat.KERNEL is not None)
     for r in rows:
         assert r["silos"] == 3 and r["design"] == "ring" and r["message_bytes"] == flat.message_numel(2000) * 4
         for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms", "passes_wall_ms",
@@ -286,6 +288,61 @@ def test_the_benchmarks_passes_variant_mixes_as_mix_does(tmp_path):
         assert torch.equal(got[rank]["passes"], got[rank]["mix_"]), rank  # through the same arithmetic
     # two rounds of a 0.5/0.5 pair: both silos end at the pair's mean
     assert torch.allclose(got[0]["passes"], (got[0]["start"] + got[1]["start"]) / 2)
+
+
+def trio_view(rank: int) -> OverlayView:
+    others = [j for j in range(3) if j != rank]
+    return OverlayView(rank=rank, labels=("A", "B", "C"), self_weight=1 / 3, in_weights={j: 1 / 3 for j in others},
+                       out_neighbours=tuple(others), transit_ms={j: 1.0 for j in others})
+
+
+def one_pass_worker(rank, world, out_dir):
+    """Four rounds of SGD and mix_ on a real model, mixed in one pass and then in two, from the same start.
+
+    In round 2 silo C sends a non-finite value, which A and B refuse (one of their two terms).
+    """
+    from dfl.flat import flatten_into
+
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(30, 40), torch.nn.Tanh(), torch.nn.Linear(40, 1))
+    msg = flatten_into(model)
+    start = torch.linspace(-1, 1, msg.num_params) * (rank + 1)
+    x, y = torch.linspace(-1, 1, 8 * 30).view(8, 30), torch.linspace(0, 1, 8).view(8, 1)
+    view, out = trio_view(rank), {}
+    for one_pass in (True, False):
+        msg.payload.copy_(start)
+        mixer = Mixer(view, msg, LinkLayer(view, emulate=False), one_pass=one_pass)
+        opt = torch.optim.SGD(model.parameters(), lr=0.1)
+        rows, rejected = [], 0
+        for r in range(4):
+            opt.zero_grad()
+            torch.nn.functional.mse_loss(model(x), y).backward()
+            opt.step()  # through the Parameters: they must live in the message's buffer, wherever it is now
+            if rank == 2 and r == 2:
+                msg.payload[5] = float("inf")
+            rejected += mixer.mix_(r, last=r == 3).rejected
+            if rank == 2 and r == 2:
+                msg.payload[5] = 0.0
+            lo, hi = msg.buffer.data_ptr(), msg.buffer.data_ptr() + msg.nbytes
+            assert all(lo <= p.data_ptr() < hi for p in model.parameters()), (one_pass, r)
+            rows.append(msg.payload.clone())
+        out[one_pass] = {"rows": rows, "rejected": rejected, "folded": mixer._fold_in_boxes}
+    torch.save(out, Path(out_dir) / f"one_pass_{rank}.pt")
+
+
+def test_one_pass_mixing_equals_checking_then_mixing(tmp_path):
+    spawn(one_pass_worker, 3, str(tmp_path))
+    for rank in range(3):
+        got = torch.load(tmp_path / f"one_pass_{rank}.pt")
+        one, two = got[True], got[False]
+        assert one["folded"] is (flat.MIX_IN_ONE_PASS and flat.KERNEL is not None) and two["folded"] is False
+        assert one["folded"], "this install should check and mix in one pass (see test_flat_kernel.py)"
+        assert one["rejected"] == two["rejected"] == (1 if rank < 2 else 0), rank
+        for r in range(2):  # before the refusal: the same arithmetic, bit for bit
+            assert torch.equal(one["rows"][r], two["rows"][r]), (rank, r)
+        for r in range(2, 4):  # a refused weight is folded back to the silo's own as it comes: rounding only
+            assert torch.allclose(one["rows"][r], two["rows"][r], rtol=1e-5, atol=1e-6), (rank, r)
+        assert not torch.equal(one["rows"][0], one["rows"][1])
 
 
 def test_the_benchmark_refuses_a_checksum_it_cannot_time():

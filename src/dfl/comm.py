@@ -141,9 +141,9 @@ def _checksum_problem(value: float) -> str | None:
     return None
 
 
-def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
-                  wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
-    """:func:`problem_with`'s reason, with the header it read (for the caller's stamps, so it is read once)."""
+def header_problem(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
+                   wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
+    """Why a received message's header must not be trusted, or None; with the header it read (once)."""
     head = msg.read_header()
     problem = (_integer_problem("round", head["round"], round)
                or _integer_problem("sender", head["sender"], sender)
@@ -152,15 +152,31 @@ def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: flo
                or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
                                 "; wall-clock link emulation needs all silos on one host")
                or _checksum_problem(head["crc32"]))
+    return problem, head
+
+
+def payload_problem(head: dict[str, float], crc: int, finite: bool) -> str | None:
+    """Why a payload with this checksum field and finiteness must not be used under a sound ``head``, or None."""
+    if head["crc32"] != crc:
+        return f"fails its crc32 checksum (header {_show(head['crc32'])}, payload {crc})"
+    if not finite:
+        return "holds non-finite values"
+    return None
+
+
+def header_checksum(head: dict[str, float]) -> str:
+    """The algorithm a sound header's checksum field names."""
+    return checksum_name(int(head["crc32"]) // KIND_SCALE)
+
+
+def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
+                  wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
+    """:func:`problem_with`'s reason, with the header it read (for the caller's stamps, so it is read once)."""
+    problem, head = header_problem(msg, sender, round, virtual_now=virtual_now, wall_now=wall_now)
     if problem is not None:
         return problem, head
-    # The payload only now, and under the algorithm the sender named: one pass for the checksum, one for finiteness.
-    crc = msg.checksum(checksum_name(int(head["crc32"]) // KIND_SCALE))
-    if head["crc32"] != crc:
-        return f"fails its crc32 checksum (header {_show(head['crc32'])}, payload {crc})", head
-    if not msg.all_finite():
-        return "holds non-finite values", head
-    return None, head
+    # The payload only now, under the algorithm the sender named: its checksum and finiteness (one pass with XXH3).
+    return payload_problem(head, *msg.verify(header_checksum(head))), head
 
 
 def problem_with(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
@@ -187,7 +203,7 @@ def problem_with(msg: FlatMessage, sender: int, round: int, *, virtual_now: floa
 class MixStats:
     """What one round of mixing cost and what it received."""
 
-    wait_s: float = 0.0  # blocked on neighbours (gloo) plus link emulation
+    wait_s: float = 0.0  # sends posted to messages delivered: gloo, link emulation, the checks (and the one-pass mix)
     link_s: float = 0.0  # of which: sleeping out emulated transit
     bytes_sent: int = 0
     bytes_received: int = 0
@@ -240,10 +256,13 @@ class Mixer:
         rounds: Rounds of the whole run: no message is sent or awaited for a round beyond them.
             None: only ``mix_(..., last=True)`` says so (enough where every edge is used every round).
         compression: ``comm.compression``, one of :data:`dfl.compress.ENCODINGS`.
+        one_pass: Check and mix each received float32 message in one pass where the compiled kernel
+            allows (:meth:`FlatMessage.can_mix_received`, the default); False checks, then mixes.
     """
 
     def __init__(self, view: OverlayView, message: FlatMessage, links: LinkLayer, *, timeout_s: float = 30.0,
-                 max_bad_messages: int = 3, rounds: int | None = None, compression: str = "none") -> None:
+                 max_bad_messages: int = 3, rounds: int | None = None, compression: str = "none",
+                 one_pass: bool = True) -> None:
         self.view = view
         self.message = message
         self.links = links
@@ -259,6 +278,13 @@ class Mixer:
             def make():
                 return WireMessage(numel, compression)
         self._inbox = {j: (make(), make()) for j in view.in_weights}  # two per in-neighbour, alternating
+        # Float32 messages checked and mixed in one pass: the mix lands in a received buffer, which then trades
+        # places with the model's (FlatMessage.take_storage), so every inbox buffer can hold the model.
+        self._fold_in_boxes = one_pass and compression == "none" and message.can_mix_received()
+        if self._fold_in_boxes:
+            for pair in self._inbox.values():
+                for box in pair:
+                    box.share_layout(message)
         self._slot = {j: 0 for j in view.in_weights}
         self._pending: dict[int, tuple[int, FlatMessage | WireMessage, dist.Work]] = {}  # j: (due round, box, work)
         self._bad_streak = {j: 0 for j in view.in_weights}
@@ -359,6 +385,11 @@ class Mixer:
             del self._pending[j]
             if not last and self._within(following):
                 self._post(j, following)
+        # Every message has arrived by now, so a same-host wall stamp is behind this reading. Without link
+        # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
+        wall_now = time.monotonic() if self.links.emulate else None
+        if self._fold_in_boxes:  # writes only received buffers, so it need not wait for gloo to finish sending
+            mixed, accepted, stamps = self._check_and_fold(round, due, wall_now, stats)
         for j, work in [*sends.items(), *self._in_flight]:
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
                      timeout_s=self.timeout_s)
@@ -367,44 +398,96 @@ class Mixer:
         self._in_flight = []
         stats.bytes_received = sum(box.nbytes for box, _ in due.values())
 
-        accepted: dict[int, float] = {}
-        stamps: dict[int, tuple[float, float]] = {}
-        # Every message has arrived by now, so a same-host wall stamp is behind this reading. Without link
-        # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
-        wall_now = time.monotonic() if self.links.emulate else None
-        for j, weight in view.in_weights.items():
-            if j not in due:
-                continue
-            box = due[j][0]
-            problem, head = check_message(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
-            if problem is None:
-                self._bad_streak[j] = 0
-                accepted[j] = weight
-                stamps[j] = (head["virtual_s"], head["wall_s"])
-                if self.compression != "none":
-                    self._estimate[j].receive_(box, keyframe=is_keyframe(round))
-                continue
-            stats.rejected += 1
-            self._bad_streak[j] += 1
-            log.warning("%s: message from %s in round %d %s; keeping own weight for it",
-                        view.name(view.rank), view.name(j), round, problem)
-            if self._bad_streak[j] >= self.max_bad_messages:
-                raise PeerFailure(f"{view.name(view.rank)}: {self._bad_streak[j]} bad messages in a row "
-                                  f"from {view.name(j)} (last in round {round}: {problem})")
+        if not self._fold_in_boxes:
+            accepted, stamps = self._check(round, due, wall_now, stats)
 
         stats.link_s = self.links.deliver(stamps, max_hold_s=self.timeout_s)
         stats.wait_s = time.monotonic() - t0
 
-        # A neighbour not mixed in (a weak edge this round, a rejected message) leaves its weight with this silo,
-        # so rows still sum to 1. dfl.simulate mixes through the same function with the terms in the same
-        # (in_weights) order, so processes and the one-process simulation agree bit for bit.
-        own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
-        lossy = self.compression != "none"
-        with torch.no_grad():
-            average_into_(msg.payload, own, [(w, self._estimate[j].value if lossy else due[j][0].payload)
-                                             for j, w in accepted.items()])
+        if self._fold_in_boxes:
+            # The running average ended in a received message's buffer: it becomes the model's, now that no
+            # send reads the old one.
+            if mixed is not msg:
+                msg.take_storage(mixed)
+        else:
+            # A neighbour not mixed in (a weak edge this round, a rejected message) leaves its weight with this
+            # silo, so rows still sum to 1. dfl.simulate mixes through the same function with the terms in the
+            # same (in_weights) order, so processes and the one-process simulation agree bit for bit.
+            own = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in accepted)
+            lossy = self.compression != "none"
+            with torch.no_grad():
+                average_into_(msg.payload, own, [(w, self._estimate[j].value if lossy else due[j][0].payload)
+                                                 for j, w in accepted.items()])
         self._send_ahead(round)
         return stats
+
+    def _refused(self, j: int, round: int, problem: str, stats: MixStats) -> None:
+        """Count and log a message not mixed in; the third in a row from one peer aborts."""
+        view = self.view
+        stats.rejected += 1
+        self._bad_streak[j] += 1
+        log.warning("%s: message from %s in round %d %s; keeping own weight for it",
+                    view.name(view.rank), view.name(j), round, problem)
+        if self._bad_streak[j] >= self.max_bad_messages:
+            raise PeerFailure(f"{view.name(view.rank)}: {self._bad_streak[j]} bad messages in a row "
+                              f"from {view.name(j)} (last in round {round}: {problem})")
+
+    def _check(self, round: int, due: dict, wall_now: float | None,
+               stats: MixStats) -> tuple[dict[int, float], dict[int, tuple[float, float]]]:
+        """Check every due message: ``({sender: weight} accepted, {sender: (virtual, wall) stamps})``."""
+        accepted: dict[int, float] = {}
+        stamps: dict[int, tuple[float, float]] = {}
+        for j, weight in self.view.in_weights.items():
+            if j not in due:
+                continue
+            box = due[j][0]
+            problem, head = check_message(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
+            if problem is not None:
+                self._refused(j, round, problem, stats)
+                continue
+            self._bad_streak[j] = 0
+            accepted[j] = weight
+            stamps[j] = (head["virtual_s"], head["wall_s"])
+            if self.compression != "none":
+                self._estimate[j].receive_(box, keyframe=is_keyframe(round))
+        return accepted, stamps
+
+    def _check_and_fold(self, round: int, due: dict, wall_now: float | None, stats: MixStats):
+        """:meth:`_check` and the weighted mix in one pass per received message (float32 messages).
+
+        The running average ``average_into_`` keeps (``lerp`` in ``in_weights`` order) is written into each
+        accepted message's own buffer instead of the parameters, in the same pass that checks it
+        (:meth:`FlatMessage.mix_received`), so the model is never touched by a message that then fails.
+        Returns the message holding the result (this silo's own where nothing was accepted), the accepted
+        weights and their stamps. Without a refusal the arithmetic is ``average_into_``'s, bit for bit; a
+        refused message's weight is folded back to this silo's own parameters as it comes, the same sum
+        rounded a little differently.
+        """
+        view, own = self.view, self.message
+        accepted: dict[int, float] = {}
+        stamps: dict[int, tuple[float, float]] = {}
+        running: FlatMessage = own
+        folded = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in due)
+        with torch.no_grad():
+            for j, weight in view.in_weights.items():
+                if j not in due:
+                    continue
+                box = due[j][0]
+                folded += weight
+                problem, head = header_problem(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
+                if problem is None:
+                    problem = payload_problem(head, *box.mix_received(running, weight / folded,
+                                                                      header_checksum(head)))
+                if problem is None:
+                    self._bad_streak[j] = 0
+                    accepted[j] = weight
+                    stamps[j] = (head["virtual_s"], head["wall_s"])
+                    running = box
+                    continue
+                if running is not own:  # this silo keeps the refused weight: fold its own parameters in for it
+                    running.payload.lerp_(own.payload, weight / folded)
+                self._refused(j, round, problem, stats)
+        return running, accepted, stamps
 
     # ------------------------------------------------------------ checkpoints
 
