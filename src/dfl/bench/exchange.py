@@ -18,6 +18,10 @@ processes, times rounds of
   receives, every header check, the payload checksum and finiteness of each
   received message, the weighted mix.
 
+Where dfl's one-pass receive check is built (``dfl._xxh3``), XXH3 is timed
+twice: with it, and as ``xxh3, two passes`` (the xxhash package, then a float
+sum), the check every install without a C compiler makes.
+
 The variants run in alternating blocks of rounds (bare, pre-posted, bare +
 passes and mix_ with each checksum, bare, ...) with a barrier between blocks,
 so machine noise falls on all of them alike; a first block of each is left out
@@ -43,7 +47,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from dfl import delay, mixing, overlay, topology
+from dfl import delay, flat, mixing, overlay, topology
 from dfl.bench.common import report
 from dfl.comm import Mixer
 from dfl.errors import DflError, run_cli
@@ -52,6 +56,14 @@ from dfl.links import LinkLayer
 
 BARE, PREPOSTED = "bare", "bare, receives pre-posted"
 PASSES = "bare + passes, "  # + the checksum's name
+#: XXH3 checked in two passes (the xxhash package, then a float sum) where dfl's one-pass kernel is built:
+#: timed as one more checksum, so both ways of checking are measured in the same run.
+TWO_PASS = "xxh3, two passes"
+
+
+def checking(label: str) -> tuple[str, bool]:
+    """A checksum row's algorithm, and whether the receive check may use the one-pass kernel."""
+    return ("xxh3", False) if label == TWO_PASS else (label, True)
 
 
 @dataclass(frozen=True)
@@ -126,9 +138,17 @@ class PassesExchange(BareExchange):
         self.message = message
         self.boxes = [{j: FlatMessage(message.num_params, copies=message.copies, buffer=buffer)
                        for j, buffer in box.items()} for box in self.inbox]
+        for box in self.boxes:
+            for b in box.values():
+                b.share_layout(message)
+
+    def _post_receives(self) -> list[dist.Work]:
+        box = self.boxes[self._round % 2]  # a box's buffer may have traded places with the model's
+        return [dist.irecv(box[j].buffer, src=j) for j in sorted(box)]
 
     def run(self, *, last: bool = False) -> None:
         msg = self.message
+        self.buffer = msg.buffer  # the model's buffer: with one-pass mixing it moves between rounds
         msg.seal(round=self._round, sender=self.view.rank, virtual_s=0.0, wall_s=0.0)
         recvs = self._pending if self._pending is not None else self._post_receives()
         sends = [dist.isend(self.buffer, dst=j) for j in self.view.out_neighbours]
@@ -139,14 +159,27 @@ class PassesExchange(BareExchange):
         self._pending = self._post_receives() if not last else None
         for work in sends:
             work.wait()
-        own, terms = self.view.self_weight, []
-        for j, weight in self.view.in_weights.items():
-            box = boxes[j]
-            if box.checksum(msg.checksum_name) == box.read_header()["crc32"] and box.all_finite():
-                terms.append((weight, box.payload))
-            else:  # as the Mixer does: a message not mixed in leaves its weight with this silo
-                own += weight
         with torch.no_grad():
+            if msg.can_mix_received():  # as Mixer._check_and_fold: mixed into the received buffer, which moves in
+                running, folded = msg, self.view.self_weight
+                for j, weight in self.view.in_weights.items():
+                    folded += weight
+                    crc, finite = boxes[j].mix_received(running, weight / folded, msg.checksum_name)
+                    if crc == boxes[j].read_header()["crc32"] and finite:
+                        running = boxes[j]
+                    elif running is not msg:
+                        running.payload.lerp_(msg.payload, weight / folded)
+                if running is not msg:
+                    msg.take_storage(running)
+                return
+            own, terms = self.view.self_weight, []
+            for j, weight in self.view.in_weights.items():
+                box = boxes[j]
+                crc, finite = box.verify(msg.checksum_name)
+                if crc == box.read_header()["crc32"] and finite:
+                    terms.append((weight, box.payload))
+                else:  # as the Mixer does: a message not mixed in leaves its weight with this silo
+                    own += weight
             mixing.average_into_(msg.payload, own, terms)
 
 
@@ -162,16 +195,22 @@ def silo(rank: int, plan: Plan) -> None:
         msg = FlatMessage(plan.num_params)
         rng = np.random.default_rng(rank)
         msg.payload.copy_(torch.from_numpy(rng.standard_normal(msg.payload.numel(), dtype=np.float32)))
-        mixer = Mixer(view, msg, LinkLayer(view, emulate=False, compute_ms=0.0), timeout_s=plan.timeout_s)
-        bare = {BARE: BareExchange(view, msg.buffer), PREPOSTED: BareExchange(view, msg.buffer, prepost=True),
+        links = LinkLayer(view, emulate=False, compute_ms=0.0)
+        mixers = {one_pass: Mixer(view, msg, links, timeout_s=plan.timeout_s, one_pass=one_pass)
+                  for one_pass in (True, False)}
+        # the bare exchanges send a copy: the model's own buffer moves between rounds with one-pass mixing
+        bare = {BARE: BareExchange(view, msg.buffer.clone()),
+                PREPOSTED: BareExchange(view, msg.buffer.clone(), prepost=True),
                 **{PASSES + name: PassesExchange(view, msg) for name in plan.checksums}}
         times = np.zeros((len(plan.variants), plan.blocks * plan.block, 2))
         checksum_of = {name: name for name in plan.checksums} | {PASSES + name: name for name in plan.checksums}
+        kernel = flat.KERNEL
         round = 0  # the mixer's rounds run on across blocks and checksums, as a run's would
         for b in range(plan.blocks):
             for v, variant in enumerate(plan.variants):
                 if variant in checksum_of:
-                    msg.checksum_name = checksum_of[variant]
+                    msg.checksum_name, one_pass = checking(checksum_of[variant])
+                    flat.KERNEL = kernel if one_pass else None
                 dist.barrier(group=group)
                 for k in range(plan.block):
                     # A block's last round posts no receives, so no block meets another's.
@@ -180,7 +219,7 @@ def silo(rank: int, plan: Plan) -> None:
                     if variant in bare:
                         bare[variant].run(last=last)
                     else:
-                        mixer.mix_(round, last=last)
+                        mixers[one_pass].mix_(round, last=last)
                         round += 1
                     times[v, b * plan.block + k] = time.perf_counter() - wall0, time.process_time() - cpu0
         np.save(Path(plan.out_dir) / f"times_{rank:02d}.npy", times[:, plan.block : plan.block + plan.rounds])
@@ -295,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.rounds < 1 or args.block < 1:
         raise DflError("--rounds and --block must be at least 1")
     checksums = parse_checksums(args.checksums)
+    if "xxh3" in checksums and flat.KERNEL is not None:
+        checksums += (TWO_PASS,)
     num_params = args.params if args.params is not None else model_params(args.model, args.input_size)
     os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")  # loopback only, as dfl run sets it
     os.environ.setdefault("OMP_NUM_THREADS", "1")
