@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -55,12 +56,22 @@ def test_a_signal_to_the_table_runner_alone_stops_the_cell_it_is_running(tmp_pat
     """``kill PID`` / ``kill -INT PID`` reach the runner alone; the federation it started must not run on without it."""
     cmd = table_command(tmp_path, "--methods", "dfl", "--rounds", "500",
                         "--set", "links.core_gbps=0.03")  # about 0.3 s a round: the cell runs for minutes
-    runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A job started in the background of a non-interactive shell inherits SIGINT ignored (and Python then keeps
+    # it so); the runner is started as a terminal's foreground job has it, with SIGINT at its default.
+    runner = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     cell = tmp_path / "results" / "runs" / "dronet-dfl-square"
     below = silos_under(runner, lambda: list((cell / "silos").glob("silo_*.jsonl")),  # once every silo is set up
                         what="the cell's silos never started", timeout_s=180)
     runner.send_signal(sig)
-    _, stderr = runner.communicate(timeout=120)
+    try:
+        _, stderr = runner.communicate(timeout=120)
+    except subprocess.TimeoutExpired:  # it did not stop: leave nothing running on the machine
+        runner.kill()
+        for p in below:
+            with contextlib.suppress(psutil.NoSuchProcess):
+                p.kill()
+        raise
     if sig == signal.SIGTERM:
         assert runner.returncode == 128 + signal.SIGTERM
         assert "error: cell dronet-dfl-square stopped by SIGTERM" in stderr
