@@ -125,3 +125,24 @@ def test_the_validation_folder_is_outside_the_hash_a_resume_checks(held_out, tmp
     other_root = config.load_config(REPO / "launch" / "demo.yaml", [*base, f"data.root={tmp_path}"])
     assert config_identity(with_it)["config_hash"] == config_identity(without)["config_hash"]
     assert config_identity(with_it)["config_hash"] != config_identity(other_root)["config_hash"]  # data still counts
+
+
+def test_the_one_process_simulation_chooses_as_dfl_run_does(held_out, tmp_path):
+    from dfl.simulate import simulate
+
+    run_dir = tmp_path / "sim"
+    run_dir.mkdir()
+    cfg = config.load_config(REPO / "launch" / "demo.yaml", sets(held_out, run_dir, 12)[3::2])
+    summary = simulate(cfg, run_dir)
+    rows = read_jsonl(run_dir / "metrics.jsonl")
+    assert [r["round"] for r in rows] == [1, 3, 5, 7, 9, 11]
+    for r in rows:
+        assert r["val_rmse"] == pytest.approx(r["rmse"], rel=1e-6), r  # validation is the test folder here
+    best = min(rows, key=lambda r: r["val_rmse"])
+    assert json.loads((run_dir / "summary.json").read_text()) == summary
+    assert summary["selected_by"] == "validation" and summary["round"] == best["round"]
+    assert summary["rmse"] == best["rmse"] and summary["final"]["round"] == 11
+    assert summary["final"]["rmse"] == rows[-1]["rmse"]
+    without = simulate(config.load_config(REPO / "launch" / "demo.yaml",
+                                          [*sets(held_out, run_dir, 2)[3::2], "data.validation=null"]))
+    assert without["selected_by"] == "last" and without["round"] == 1 and "val_rmse" not in without

@@ -13,7 +13,9 @@ measured CPU time per local step, the steady state the runtime's emulated
 clock reaches.
 
 Writes ``metrics.jsonl`` (every evaluation, every protocol of
-:mod:`dfl.protocols`) and ``summary.json`` to ``--out``.
+:mod:`dfl.protocols`) and ``summary.json`` to ``--out``. With ``data.validation``
+the summary is the evaluation of the model best on those frames, as ``dfl run``
+delivers it (``selected_by``, and the last round's under ``final``).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from dfl.compress import PublicCopy, WireMessage, is_keyframe
 from dfl.data import Frames
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import run_cli
+from dfl.evaluate import Selection
 from dfl.flat import FlatMessage, flatten_into
 from dfl.models import build
 from dfl.protocols import domain_indices, evaluate_local, sequence_names
@@ -185,37 +188,43 @@ class Exchange:
 
 
 def simulate(cfg: config.Config, out: Path | None = None) -> dict:
-    """Train ``cfg``'s federation in one process; returns the final evaluation."""
-    from dfl.silodata import load_split_for_silos
+    """Train ``cfg``'s federation in one process; returns the evaluation of the model it delivers: the last,
+    or with ``data.validation`` the one best on those frames (as ``dfl run`` chooses, :class:`Selection`)."""
+    from dfl.silodata import load_split_for_silos, validation_set
 
     torch.set_num_threads(1)
     n = topology.load(cfg.topology.name).num_silos
     parts, test, train_mean = load_split_for_silos(cfg, n)
     domains = domain_indices(cfg, test, [sequence_names(p) for p in parts])
+    selection = Selection(validation_set(cfg))
     fed = Federation(cfg, parts)
     sink = JsonlSink(out / "metrics.jsonl") if out is not None else None
     if out is not None:
         config.dump(cfg, out / "config.yaml")
-    result: dict = {}
+    last: dict = {}
+    model = None
     t0 = time.monotonic()
     losses = []
     for r in range(cfg.train.rounds):
         losses.append(fed.round())
         if (r + 1) % cfg.eval.every == 0 or r == cfg.train.rounds - 1:
-            scores, _ = evaluate_local(fed.models, fed.frames, test, domains, cfg)
+            scores, averaged = evaluate_local(fed.models, fed.frames, test, domains, cfg)
             result = {"round": r, **scores,
                       "loss": float(np.mean(losses)), "emulated_s": (r + 1) * fed.emulated_s_per_round(),
                       "wall_s": time.monotonic() - t0}
             losses = []
+            selection.offer(averaged, result)
             if sink is not None:
                 sink.write(result)
-            log.info("round %d/%d  RMSE %.4f  per-silo %s  local %.4f  consensus %.2e  loss %.4f  (%.0f s)",
-                     r + 1, cfg.train.rounds, result["rmse"],
+            log.info("round %d/%d  RMSE %.4f%s  per-silo %s  local %.4f  consensus %.2e  loss %.4f  (%.0f s)",
+                     r + 1, cfg.train.rounds, result["rmse"], Selection.note(result),
                      "-" if result.get("per_silo_rmse") is None else f"{result['per_silo_rmse']:.4f}",
                      result["local_rmse"], result["consensus"], result["loss"], result["wall_s"])
+            last, model = result, averaged
     from dfl import metrics
 
-    result["constant_rmse"] = metrics.rmse(test.angles, np.full(len(test), train_mean))
+    result, _, how = selection.chosen(last, model)
+    result = {**result, **how, "constant_rmse": metrics.rmse(test.angles, np.full(len(test), train_mean))}
     if sink is not None:
         sink.close()
         tmp = out / ".summary.json.tmp"
@@ -242,7 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     result = simulate(cfg, args.out)
-    log.info("done: RMSE %.4f (constant %.4f)", result["rmse"], result["constant_rmse"])
+    chosen = "" if result["selected_by"] != "validation" else \
+        f" at round {result['round'] + 1}, the best of validation RMSE {result['val_rmse']:.4f}"
+    log.info("done: RMSE %.4f%s (constant %.4f)", result["rmse"], chosen, result["constant_rmse"])
     return 0
 
 
