@@ -62,3 +62,22 @@ def test_plot_cli_refuses_a_non_run(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run_cli(plot_main, [str(tmp_path)])
     assert e.value.code == 2 and "no metrics.jsonl" in capsys.readouterr().err
+
+
+def test_the_overlay_drawn_is_the_one_the_silos_built(tmp_path):
+    """Rebuilt from config.yaml on the run's real message: with gradient tracking it carries a tracker beside the
+    parameters, twice the bits, and on gaia (DroNet 128x128) that is a different ring than the parameters alone give."""
+    from dfl import topology
+    from dfl.comm import build_overlay, starting_model
+    from dfl.flat import shared_parameters
+    from dfl.plot import run_overlay
+
+    cfg = config.from_dict({"topology": {"name": "gaia"}, "model": {"name": "dronet"}, "data": {"input_size": 128},
+                            "train": {"algorithm": "gt"}})
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(config.to_dict(cfg)))
+    topo, drawn = run_overlay(tmp_path)
+    model, msg = starting_model(cfg)
+    params = sum(p.numel() for p in shared_parameters(model))
+    assert msg.payload.numel() == 2 * params
+    assert sorted(drawn.edges) == sorted(build_overlay(cfg, topo, 2 * params).edges)
+    assert sorted(drawn.edges) != sorted(build_overlay(cfg, topology.load("gaia"), params).edges)

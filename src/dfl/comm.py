@@ -38,11 +38,12 @@ from typing import TYPE_CHECKING
 import networkx as nx
 import torch
 import torch.distributed as dist
+from torch import nn
 
 from dfl import multigraph, overlay
 from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
 from dfl.delay import DelayParams
-from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name
+from dfl.flat import CHECKSUM_PACKAGES, CHECKSUMS, IMPLEMENTATIONS, KIND_SCALE, FlatMessage, checksum_name, flatten_into
 from dfl.links import LinkLayer
 from dfl.mixing import OverlayView, average_into_
 
@@ -222,6 +223,20 @@ def delay_params(cfg: Config, payload_numel: int, *, compute_ms: float | None = 
 def build_overlay(cfg: Config, topo: Topology, payload_numel: int) -> nx.DiGraph:
     """The run's overlay, as every silo and the one-process simulation build it (:func:`delay_params`)."""
     return overlay.build(cfg.topology.overlay, topo, delay_params(cfg, payload_numel), t_max=cfg.topology.t_max)
+
+
+def starting_model(cfg: Config) -> tuple[nn.Module, FlatMessage]:
+    """The model every silo of ``cfg`` starts from (seeded by ``train.seed``, so all alike), flattened into its
+    message: the shared parameters, and with gradient tracking (``train.algorithm: gt``) the tracker beside them.
+
+    The message's size sets the delays the overlay is built on (:func:`build_overlay`), so whatever rebuilds a
+    run's overlay (the silos, the one-process simulation, ``dfl.plot``) starts here.
+    """
+    from dfl.models import build
+
+    torch.manual_seed(cfg.train.seed)
+    model = build(cfg.model.name, (cfg.data.channels, cfg.data.input_size, cfg.data.input_size), cfg.model.norm)
+    return model, flatten_into(model, copies=2 if cfg.train.algorithm == "gt" else 1)
 
 
 def next_due(every: int, round: int) -> int:

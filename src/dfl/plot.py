@@ -87,11 +87,6 @@ def time_breakdown(silos: dict[int, list[dict]]) -> dict[str, float]:
 
 def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -> list[Path]:
     """Write the PNGs of one run; returns their paths."""
-    import yaml
-
-    from dfl import delay, overlay, topology
-    from dfl.models import message_bits
-
     run_dir = Path(run_dir)
     out = Path(out) if out else run_dir / "plots"
     out.mkdir(parents=True, exist_ok=True)
@@ -137,19 +132,21 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
     ax.set_ylabel("ms per round (mean over silos)")
     written.append(_save(fig, out / "time_breakdown.png"))
 
-    cfg_path = run_dir / "config.yaml"
-    if cfg_path.is_file():
-        cfg = yaml.safe_load(cfg_path.read_text())
-        topo = topology.load(cfg["topology"]["name"])
-        links = cfg["links"]
-        bits = message_bits(cfg["model"]["name"], cfg["data"]["input_size"], cfg["data"]["channels"],
-                            encoding=cfg.get("comm", {}).get("compression", "none"))
-        params = delay.DelayParams(model_bits=bits, compute_ms=links["compute_ms"] or 0.0,
-                                   local_steps=cfg["train"]["local_steps"], access_up_gbps=links["access_up_gbps"],
-                                   access_dn_gbps=links["access_dn_gbps"], core_gbps=links["core_gbps"])
-        g = overlay.build(cfg["topology"]["overlay"], topo, params, t_max=cfg["topology"].get("t_max"))  # as the silos did
+    if (run_dir / "config.yaml").is_file():
+        topo, g = run_overlay(run_dir)
         written.append(draw_overlay(topo, g, out / "overlay.png"))
     return written
+
+
+def run_overlay(run_dir: Path) -> tuple[Topology, nx.DiGraph]:
+    """The topology and overlay of the run in ``run_dir``, rebuilt from its ``config.yaml`` as its silos built
+    them: on the delays of their message as it was (model, normalisation, gradient tracker, compression)."""
+    from dfl import config, topology
+    from dfl.comm import build_overlay, starting_model
+
+    cfg = config.load_config(run_dir / "config.yaml")
+    topo = topology.load(cfg.topology.name)
+    return topo, build_overlay(cfg, topo, starting_model(cfg)[1].payload.numel())
 
 
 def main(argv: list[str] | None = None) -> int:

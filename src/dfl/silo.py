@@ -114,14 +114,14 @@ import torch
 import torch.distributed as dist
 
 from dfl import audit, checkpoint, config, mixing, overlay, rundir, slots, tensorboard, topology
-from dfl.comm import Mixer, PeerFailure, build_overlay, gloo_reason
+from dfl.comm import Mixer, PeerFailure, build_overlay, gloo_reason, starting_model
 from dfl.dpasgd import LocalTrainer, RoundResult, run
 from dfl.errors import DflError
 from dfl import metrics
 from dfl.evaluate import Selection, federated_average, predict, recalibrate_batchnorm, score
-from dfl.flat import flatten_into, local_parameters
+from dfl.flat import local_parameters
 from dfl.links import LinkLayer
-from dfl.models import build, count_parameters, save_model
+from dfl.models import count_parameters, save_model
 from dfl.protocols import assemble, deployed_model, domain_indices, from_sums, residual_sums, sequence_names
 from dfl.runlog import JsonlSink, exit_record_path, name_process, setup_logging, write_exit_record
 from dfl.silodata import capped_test, is_local, own_test, prepare_data, silo_frames, validation_set
@@ -183,10 +183,8 @@ class Silo:
                            f"processes; use --nproc-per-node {topo.num_silos} (or launch/run.sh)")
         self.topo = topo
         input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
-        torch.manual_seed(cfg.train.seed)  # every silo starts from the same model
-        self.model = build(cfg.model.name, input_shape, cfg.model.norm)
+        self.model, self.message = starting_model(cfg)  # every silo starts from the same model
         self.input_shape = input_shape
-        self.message = flatten_into(self.model, copies=2 if cfg.train.algorithm == "gt" else 1)
 
         self.overlay = build_overlay(cfg, topo, self.message.payload.numel())
         # DPASGD follows the max-plus recursion on every design (the star too): Karp's cycle time, or the

@@ -32,14 +32,13 @@ import numpy as np
 import torch
 
 from dfl import config, mixing, multigraph, overlay, topology
-from dfl.comm import build_overlay, delay_params
+from dfl.comm import build_overlay, delay_params, starting_model
 from dfl.compress import PublicCopy, WireMessage, is_keyframe
 from dfl.data import Frames
 from dfl.dpasgd import LocalTrainer
 from dfl.errors import run_cli
 from dfl.evaluate import Selection
-from dfl.flat import FlatMessage, flatten_into
-from dfl.models import build
+from dfl.flat import FlatMessage
 from dfl.protocols import domain_indices, evaluate_local, sequence_names
 from dfl.runlog import JsonlSink, setup_logging
 
@@ -60,12 +59,9 @@ class Federation:
         n = topo.num_silos
         assert len(train_parts) == n
         self.input_shape = (cfg.data.channels, cfg.data.input_size, cfg.data.input_size)
-        copies = 2 if cfg.train.algorithm == "gt" else 1
         self.models, self.messages, self.trainers = [], [], []
         for rank in range(n):
-            torch.manual_seed(cfg.train.seed)  # every silo starts from the same model
-            model = build(cfg.model.name, self.input_shape, cfg.model.norm)
-            msg = flatten_into(model, copies=copies)
+            model, msg = starting_model(cfg)  # every silo starts from the same model
             self.models.append(model)
             self.messages.append(msg)
             self.trainers.append(LocalTrainer.from_config(
