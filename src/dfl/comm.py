@@ -249,6 +249,50 @@ def first_due(every: int, round: int) -> int:
     return -(-round // every) * every
 
 
+class ReceivedAverage:
+    """``average_into_``'s running ``lerp`` over a silo's own message and the received ones, built in the received
+    buffers: each step is written into the message being mixed in, in the pass that checks it
+    (:meth:`FlatMessage.mix_received`), so the model is never written by a message that then fails.
+
+    Per in-neighbour, in ``in_weights`` order: ``w = step(weight)``, then ``mix(box, w, name)`` and
+    ``accept(box)`` or ``keep_own(w)`` (a refused message's weight stays with this silo, folded back to its own
+    parameters as it comes: the same sum, rounded a little differently). :meth:`finish` makes the result the
+    model's. Without a refusal the arithmetic is ``average_into_``'s, bit for bit.
+
+    Args:
+        own: This silo's message (the model's buffer).
+        own_weight: Its weight, plus that of every in-neighbour with no message this round.
+    """
+
+    def __init__(self, own: FlatMessage, own_weight: float) -> None:
+        self.own = own
+        self.running = own  # the message whose buffer holds the average so far
+        self.folded = own_weight
+
+    def step(self, weight: float) -> float:
+        """Count one more term of ``weight``: the lerp weight that takes it into the average so far."""
+        self.folded += weight
+        return weight / self.folded
+
+    def mix(self, box: FlatMessage, w: float, name: str) -> tuple[int, bool]:
+        """Check ``box`` under the checksum ``name`` and leave the average so far lerped with it (``w``) in it."""
+        return box.mix_received(self.running, w, name)
+
+    def accept(self, box: FlatMessage) -> None:
+        self.running = box
+
+    def keep_own(self, w: float) -> None:
+        """The term just counted is not mixed in: this silo's own parameters take its place."""
+        if self.running is not self.own:
+            self.running.payload.lerp_(self.own.payload, w)
+
+    def finish(self) -> None:
+        """The average becomes the model's buffer (parameters re-pointed, nothing copied); call once no send
+        reads the model's old buffer."""
+        if self.running is not self.own:
+            self.own.take_storage(self.running)
+
+
 class Mixer:
     """DPASGD's averaging step for one silo: ``theta_i <- sum_j A[i][j] theta_j``.
 
@@ -404,7 +448,7 @@ class Mixer:
         # emulation the wall stamp is never used (and across hosts not comparable), so it then only has to be a time.
         wall_now = time.monotonic() if self.links.emulate else None
         if self._fold_in_boxes:  # writes only received buffers, so it need not wait for gloo to finish sending
-            mixed, accepted, stamps = self._check_and_fold(round, due, wall_now, stats)
+            average, accepted, stamps = self._check_and_fold(round, due, wall_now, stats)
         for j, work in [*sends.items(), *self._in_flight]:
             wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
                      timeout_s=self.timeout_s)
@@ -420,10 +464,7 @@ class Mixer:
         stats.wait_s = time.monotonic() - t0
 
         if self._fold_in_boxes:
-            # The running average ended in a received message's buffer: it becomes the model's, now that no
-            # send reads the old one.
-            if mixed is not msg:
-                msg.take_storage(mixed)
+            average.finish()  # now that no send reads the model's buffer
         else:
             # A neighbour not mixed in (a weak edge this round, a rejected message) leaves its weight with this
             # silo, so rows still sum to 1. dfl.simulate mixes through the same function with the terms in the
@@ -467,42 +508,35 @@ class Mixer:
                 self._estimate[j].receive_(box, keyframe=is_keyframe(round))
         return accepted, stamps
 
-    def _check_and_fold(self, round: int, due: dict, wall_now: float | None, stats: MixStats):
-        """:meth:`_check` and the weighted mix in one pass per received message (float32 messages).
+    def _check_and_fold(self, round: int, due: dict, wall_now: float | None,
+                        stats: MixStats) -> tuple[ReceivedAverage, dict[int, float], dict[int, tuple[float, float]]]:
+        """:meth:`_check` and the weighted mix in one pass per received message (:class:`ReceivedAverage`).
 
-        The running average ``average_into_`` keeps (``lerp`` in ``in_weights`` order) is written into each
-        accepted message's own buffer instead of the parameters, in the same pass that checks it
-        (:meth:`FlatMessage.mix_received`), so the model is never touched by a message that then fails.
-        Returns the message holding the result (this silo's own where nothing was accepted), the accepted
-        weights and their stamps. Without a refusal the arithmetic is ``average_into_``'s, bit for bit; a
-        refused message's weight is folded back to this silo's own parameters as it comes, the same sum
-        rounded a little differently.
+        Returns the average (for :meth:`ReceivedAverage.finish`), the accepted weights and their stamps.
         """
-        view, own = self.view, self.message
+        view = self.view
         accepted: dict[int, float] = {}
         stamps: dict[int, tuple[float, float]] = {}
-        running: FlatMessage = own
-        folded = view.self_weight + sum(w for j, w in view.in_weights.items() if j not in due)
+        average = ReceivedAverage(self.message, view.self_weight + sum(w for j, w in view.in_weights.items()
+                                                                       if j not in due))
         with torch.no_grad():
             for j, weight in view.in_weights.items():
                 if j not in due:
                     continue
                 box = due[j][0]
-                folded += weight
+                w = average.step(weight)
                 problem, head = header_problem(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
                 if problem is None:
-                    problem = payload_problem(head, *box.mix_received(running, weight / folded,
-                                                                      header_checksum(head)))
+                    problem = payload_problem(head, *average.mix(box, w, header_checksum(head)))
                 if problem is None:
                     self._bad_streak[j] = 0
                     accepted[j] = weight
                     stamps[j] = (head["virtual_s"], head["wall_s"])
-                    running = box
+                    average.accept(box)
                     continue
-                if running is not own:  # this silo keeps the refused weight: fold its own parameters in for it
-                    running.payload.lerp_(own.payload, weight / folded)
+                average.keep_own(w)
                 self._refused(j, round, problem, stats)
-        return running, accepted, stamps
+        return average, accepted, stamps
 
     # ------------------------------------------------------------ checkpoints
 

@@ -49,7 +49,7 @@ import torch.multiprocessing as mp
 
 from dfl import delay, flat, mixing, overlay, topology
 from dfl.bench.common import report
-from dfl.comm import Mixer
+from dfl.comm import Mixer, ReceivedAverage
 from dfl.errors import DflError, run_cli
 from dfl.flat import DEFAULT_CHECKSUM, FlatMessage, available_checksums, message_numel, shared_parameters
 from dfl.links import LinkLayer
@@ -161,16 +161,15 @@ class PassesExchange(BareExchange):
             work.wait()
         with torch.no_grad():
             if msg.can_mix_received():  # as Mixer._check_and_fold: mixed into the received buffer, which moves in
-                running, folded = msg, self.view.self_weight
+                average = ReceivedAverage(msg, self.view.self_weight)
                 for j, weight in self.view.in_weights.items():
-                    folded += weight
-                    crc, finite = boxes[j].mix_received(running, weight / folded, msg.checksum_name)
+                    w = average.step(weight)
+                    crc, finite = average.mix(boxes[j], w, msg.checksum_name)
                     if crc == boxes[j].read_header()["crc32"] and finite:
-                        running = boxes[j]
-                    elif running is not msg:
-                        running.payload.lerp_(msg.payload, weight / folded)
-                if running is not msg:
-                    msg.take_storage(running)
+                        average.accept(boxes[j])
+                    else:
+                        average.keep_own(w)
+                average.finish()
                 return
             own, terms = self.view.self_weight, []
             for j, weight in self.view.in_weights.items():
