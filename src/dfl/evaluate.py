@@ -165,6 +165,14 @@ class Selection:
         """The validation RMSE for an evaluation's log line, or nothing where none was scored."""
         return f"  validation {result['val_rmse']:.4f}" if "val_rmse" in result else ""
 
+    @staticmethod
+    def round_note(summary: dict) -> str:
+        """How a federation's summary (``chosen``'s evaluation and what it adds) was chosen, for its last log line."""
+        if summary["selected_by"] != "validation":
+            return ""
+        return (f" at round {summary['round'] + 1}, the best of validation RMSE {summary['val_rmse']:.4f} "
+                f"(last round {summary['final']['rmse']:.4f})")
+
     def chosen(self, last: dict, model: nn.Module) -> tuple[dict, nn.Module, dict]:
         """The delivered evaluation and model, and what the summary adds to say how they were chosen."""
         if self.best is None:

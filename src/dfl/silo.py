@@ -449,11 +449,8 @@ def write_summary(run_dir: Path, last_eval: dict, constant_rmse: float, *, cycle
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, run_dir / "summary.json")
     per_silo = "" if summary.get("per_silo_rmse") is None else f", per-silo {summary['per_silo_rmse']:.4f}"
-    chosen = "" if summary["selected_by"] != "validation" else \
-        f" at round {summary['round'] + 1}, the best of validation RMSE {summary['val_rmse']:.4f} (last round " \
-        f"{summary['final']['rmse']:.4f})"
     log.info("done: RMSE %.4f%s%s (constant baseline %.4f) after %d rounds, wall %.1f s, emulated %.2f s; run in %s",
-             summary["rmse"], per_silo, chosen, summary["constant_rmse"], cfg.train.rounds,
+             summary["rmse"], per_silo, Selection.round_note(summary), summary["constant_rmse"], cfg.train.rounds,
              summary.get("final", summary)["wall_s"], summary.get("final", summary)["emulated_s"], run_dir)
     return summary
 

@@ -247,9 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     result = simulate(cfg, args.out)
-    chosen = "" if result["selected_by"] != "validation" else \
-        f" at round {result['round'] + 1}, the best of validation RMSE {result['val_rmse']:.4f}"
-    log.info("done: RMSE %.4f%s (constant %.4f)", result["rmse"], chosen, result["constant_rmse"])
+    log.info("done: RMSE %.4f%s (constant %.4f)", result["rmse"], Selection.round_note(result), result["constant_rmse"])
     return 0
 
 
