@@ -199,8 +199,7 @@ AVX2 static inline void scramble_avx2(__m256i acc[2]) {
 
 /* One specialisation per kind of pass, so the loop carries no tests it does not need. */
 #define BODY_AVX2(NAME, CHECK, MIX)                                                                           \
-    AVX2 static int NAME(uint64_t acc64[8], uint8_t *p, size_t len,          \
-                                                        const Pass *pass) {                                   \
+    AVX2 static int NAME(uint64_t acc64[8], uint8_t *p, size_t len, const Pass *pass) {                       \
         __m256i acc[2] = {_mm256_loadu_si256((const __m256i *)acc64),                                         \
                           _mm256_loadu_si256((const __m256i *)(acc64 + 4))};                                  \
         __m256i bad = _mm256_setzero_si256();                                                                 \
