@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 
 from dfl.bench import convergence
+from dfl.bench.common import machine
 from dfl.bench.report import build_report
 
 
@@ -75,3 +77,19 @@ def test_overlay_bench_times_each_variant_to_the_rings_final_rmse(tmp_path):
     text = build_report(tmp_path)
     assert "| multigraph |  | 0.1900 | 2.0 | 0.5 | 1.5 | 0.38x | 50.0 | 12 |" in text
     assert "| ring+bf16 |  | 0.2100 | 3.6 | not reached | not reached |  | 180.0 | 20 |" in text
+
+
+def test_the_machine_line_names_the_cpu_and_its_last_cache(tmp_path):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\n\nprocessor\t: 1\n")
+    cache = tmp_path / "cache"
+    for i, (level, size) in enumerate([(1, "32K"), (1, "32K"), (2, "512K"), (3, "32768K")]):
+        (cache / f"index{i}").mkdir(parents=True)
+        (cache / f"index{i}" / "level").write_text(f"{level}\n")
+        (cache / f"index{i}" / "size").write_text(f"{size}\n")
+    cores = os.cpu_count()
+    assert machine(cpuinfo=cpuinfo, cache_dir=cache) == f"{cores} cores, AMD EPYC 7B13, 32 MB L3"
+    (cache / "index3" / "size").write_text("1536K\n")  # not a whole number of MB
+    assert machine(cpuinfo=cpuinfo, cache_dir=cache) == f"{cores} cores, AMD EPYC 7B13, 1.5 MB L3"
+    # where Linux says nothing (another OS, a container without /sys), the core count alone
+    assert machine(cpuinfo=tmp_path / "none", cache_dir=tmp_path / "none") == f"{cores} cores"

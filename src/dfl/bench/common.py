@@ -55,11 +55,54 @@ def synth_sets(root: Path, *, input_size: int, frames: int, test_frames: int = 2
             "data.synth_frames": frames, "data.synth_test_frames": test_frames}
 
 
+def _cpu_model(cpuinfo: Path) -> str | None:
+    """The first ``model name`` of a /proc/cpuinfo, or None."""
+    try:
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return None
+
+
+def _last_cache(cache_dir: Path) -> str | None:
+    """The largest cache level of CPU 0 as Linux lists it (``/sys/devices/system/cpu/cpu0/cache``), e.g.
+    ``32 MB L3``, or None where it does not."""
+    best = None
+    for index in sorted(cache_dir.glob("index*")):
+        try:
+            level = int((index / "level").read_text())
+            size = (index / "size").read_text().strip()
+        except (OSError, ValueError):
+            continue
+        if best is None or level > best[0]:
+            best = level, size
+    if best is None:
+        return None
+    level, size = best
+    if size.endswith("K") and size[:-1].isdigit():  # Linux gives KiB
+        kib = int(size[:-1])
+        size = f"{kib / 1024:g} MB" if kib >= 1024 else f"{kib} KB"
+    return f"{size} L{level}"
+
+
+def machine(*, cpuinfo: Path = Path("/proc/cpuinfo"),
+            cache_dir: Path = Path("/sys/devices/system/cpu/cpu0/cache")) -> str:
+    """The machine a benchmark ran on, for the line above its results: cores, and where Linux tells them the
+    CPU model and its last-level cache (exchange and throughput figures move with the cache, so runs on
+    different days compare only when this line matches)."""
+    parts = [f"{os.cpu_count()} cores"]
+    parts += [x for x in (_cpu_model(cpuinfo), _last_cache(cache_dir)) if x]
+    return ", ".join(parts)
+
+
 def report(rows: list[dict], format_rows, heading: str, out: Path | None) -> None:
     """Print the result table under a line naming the machine, and save the rows as JSON."""
     import json
 
-    print(f"\n{os.cpu_count()} cores; {heading}\n")
+    print(f"\n{machine()}; {heading}\n")
     print(format_rows(rows))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)

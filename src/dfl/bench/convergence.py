@@ -19,7 +19,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from dfl.bench.common import federation, synth_sets
+from dfl.bench.common import federation, machine, synth_sets
 from dfl.errors import run_cli
 from dfl.runlog import read_jsonl
 
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     summary.update(cores=os.cpu_count(), rounds=args.rounds, input_size=args.input_size, model="fadnet")
     (args.out / "convergence.json").write_text(json.dumps({"summary": summary, "curves": curves}, indent=2))
     plot(curves, summary["target_rmse"], args.out / "convergence.png")
-    print(f"\n{os.cpu_count()} cores; FADNet {args.input_size}x{args.input_size}, {args.rounds} rounds\n")
+    print(f"\n{machine()}; FADNet {args.input_size}x{args.input_size}, {args.rounds} rounds\n")
     print(format_summary(summary))
     return 0
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import tempfile
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from dfl import assets
-from dfl.bench.common import column, federation, silo_rows, synth_sets
+from dfl.bench.common import column, federation, machine, silo_rows, synth_sets
 from dfl.bench.convergence import time_to
 from dfl.errors import DflError, run_cli
 from dfl.runlog import read_jsonl
@@ -240,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     what = (f"the ring's emulated time (the ring {args.rounds} rounds, the others as many as fit)"
             if args.budget == "emulated" else f"{args.rounds} rounds each")
     tc = "measured CPU time" if args.compute_ms == "null" else f"Tc = {args.compute_ms} ms a step"
-    budget = (f"{os.cpu_count()} cores; FADNet {args.input_size}x{args.input_size}, {tc}, budget {what} "
+    budget = (f"{machine()}; FADNet {args.input_size}x{args.input_size}, {tc}, budget {what} "
               f"(base config {args.config.name}, data {data}), evaluated every {args.eval_every} rounds")
     (args.out / "overlays.json").write_text(json.dumps({"budget": budget, "summary": summary, "curves": curves},
                                                        indent=2))

@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from dfl.bench import comm, convergence, exchange, links, overlays, scale
+from dfl.bench.common import machine
 from dfl.bench.throughput import bracket_note
 from dfl.errors import DflError, run_cli
 
@@ -24,7 +25,7 @@ def _load(path: Path):
 
 
 def build_report(folder: Path) -> str:
-    parts = [f"# dfl benchmarks\n\nMachine: {os.cpu_count()} cores. Commands: `make bench` "
+    parts = [f"# dfl benchmarks\n\nMachine: {machine()}. Commands: `make bench` "
              "(each section names its own command).\n"]
     conv = _load(folder / "convergence" / "convergence.json")
     parts.append("## Wall-clock convergence\n\n`python -m dfl.bench.convergence --out bench/convergence`\n")

@@ -52,7 +52,7 @@ import psutil
 import torch
 
 from dfl import delay, mixing, overlay, slots, topology
-from dfl.bench.common import BASE_CONFIG, column, federation, silo_rows, synth_sets
+from dfl.bench.common import BASE_CONFIG, column, federation, machine, silo_rows, synth_sets
 from dfl.config import load_config
 from dfl.data import Frames, load_frames, partition
 from dfl.dpasgd import LocalTrainer
@@ -590,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
     row = run(args)
     allocator = "glibc default" if args.no_malloc_tuning else "tuned"
     slice_ms = "(not shown)" if row["slice_ms"] is None else f"{row['slice_ms']:g}"
-    print(f"{os.cpu_count()} cores; {args.model} {args.input_size}x{args.input_size} ({args.norm} norm), batch "
+    print(f"{machine()}; {args.model} {args.input_size}x{args.input_size} ({args.norm} norm), batch "
           f"{args.batch_size}, {row['silos']} silos on {args.topology}/{args.design}, {args.rounds} rounds "
           f"({args.warmup_rounds} untimed), links off; allocator {allocator}, time slice {slice_ms} ms\n")
     print(format_report(row))
