@@ -251,7 +251,7 @@ def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
     gml.write_text(TRIANGLE)
     out = tmp_path / "exchange.json"
     assert exchange.main(["--topology", str(gml), "--params", "2000", "--rounds", "4", "--block", "2",
-                          "--out", str(out)]) == 0
+                          "--repeats", "2", "--out", str(out)]) == 0
     rows = json.loads(out.read_text())
     # with dfl's one-pass check built, XXH3 is timed a second time as the two passes an install without it makes
     assert [r["checksum"] for r in rows] == available_checksums() + [exchange.TWO_PASS] * (flat.KERNEL is not None)
@@ -260,9 +260,32 @@ def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
         for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms", "passes_wall_ms",
                     "passes_wall_ratio"):
             assert math.isfinite(r[key]) and r[key] > 0, (key, r)
+        # two federations: the row is the lower-median run's, and both runs' ratios travel with it
+        assert r["repeats"] == 2 and len(r["wall_ratio_runs"]) == 2
+        assert r["wall_ratio"] == min(r["wall_ratio_runs"]) == r["wall_ratio_runs"][r["median_of_run"] - 1]
     printed = capsys.readouterr().out
-    assert "mix_ / bare (wall)" in printed and f"**{rows[0]['wall_ratio']:.2f}**" in printed
+    assert "run 1 of 2:" in printed and "run 2 of 2:" in printed
+    low, high = min(rows[0]["wall_ratio_runs"]), max(rows[0]["wall_ratio_runs"])
+    assert "mix_ / bare (wall)" in printed and f"**{rows[0]['wall_ratio']:.2f}** ({low:.2f}-{high:.2f} in 2 runs)" in printed
     assert "bare + passes / bare (wall)" in printed
+
+
+def test_repeated_federations_report_the_median_run_whole():
+    def run(*ratios):
+        return [{"checksum": name, "wall_ratio": x, "mix_wall_ms": 10.0 * x} for name, x in zip(("crc32", "xxh3"), ratios)]
+
+    rows = exchange.median_run([run(1.9, 1.6), run(2.1, 1.4), run(1.7, 1.5)])
+    # per checksum the run whose ratio is the median, every figure from that run; not a blend of runs
+    assert [(r["checksum"], r["wall_ratio"], r["mix_wall_ms"], r["median_of_run"]) for r in rows] == \
+        [("crc32", 1.9, 19.0, 1), ("xxh3", 1.5, 15.0, 3)]
+    assert rows[1]["wall_ratio_runs"] == [1.6, 1.4, 1.5] and rows[1]["repeats"] == 3
+    assert exchange._ratio_cell(rows[1]) == "**1.50** (1.40-1.60 in 3 runs)"
+    assert exchange._ratio_cell(run(1.25, 1.0)[0]) == "**1.25**"  # one federation: no spread to show
+
+
+def test_the_benchmark_refuses_zero_repeats():
+    with pytest.raises(exchange.DflError, match="--repeats"):
+        exchange.main(["--repeats", "0"])
 
 
 def passes_worker(rank, world, out_dir):

@@ -1,6 +1,7 @@
 """The exchange's own cost: ``Mixer.mix_`` against a bare gloo send/receive of the same buffer.
 
-    python -m dfl.bench.exchange [--topology gaia] [--designs ring] [--rounds 100] [--checksums crc32,crc32c,xxh3]
+    python -m dfl.bench.exchange [--topology gaia] [--designs ring] [--rounds 100] [--repeats 1]
+                                 [--checksums crc32,crc32c,xxh3]
 
 Starts one process per silo of the topology on this machine (gloo on loopback,
 one torch thread each, links off, no compute between rounds) and, in those same
@@ -29,6 +30,12 @@ as warm-up (gloo's connections, caches). Reported per design and checksum: the
 median over rounds of the slowest silo's wall time per round and of its CPU
 time per round (the process's, gloo's threads included), for every variant,
 and mix_ / bare.
+
+On a shared machine that ratio moves from one federation to the next by more
+than the rounds within one show, so ``--repeats K`` runs K federations, one
+after the other, and reports for each checksum the run whose mix_ / bare is
+the median of the K (every figure of the row from that run), with the K ratios
+beside it.
 """
 
 from __future__ import annotations
@@ -274,6 +281,23 @@ def measure(topo_name: str, design: str, *, num_params: int, checksums: tuple[st
     return rows
 
 
+def median_run(runs: list[list[dict]]) -> list[dict]:
+    """One row per checksum from repeated federations (``runs[k][i]``: run k's row i): the run whose ``wall_ratio``
+    is the median (the lower one of an even count), with every run's ratio under ``wall_ratio_runs``."""
+    rows = []
+    for same in zip(*runs):
+        ratios = [r["wall_ratio"] for r in same]
+        middle = sorted(range(len(same)), key=ratios.__getitem__)[(len(same) - 1) // 2]
+        rows.append({**same[middle], "repeats": len(same), "median_of_run": middle + 1, "wall_ratio_runs": ratios})
+    return rows
+
+
+def _ratio_cell(row: dict) -> str:
+    runs = row.get("wall_ratio_runs", [])
+    spread = f" ({min(runs):.2f}-{max(runs):.2f} in {len(runs)} runs)" if len(runs) > 1 else ""
+    return f"**{row['wall_ratio']:.2f}**{spread}"
+
+
 def format_rows(rows: list[dict]) -> str:
     lines = ["| topology | silos | design | checksum | bare ms (wall / CPU) | bare, pre-posted ms (wall / CPU) "
              "| bare + passes ms (wall / CPU) | mix_ ms (wall / CPU) | bare + passes / bare (wall) "
@@ -285,7 +309,7 @@ def format_rows(rows: list[dict]) -> str:
                      f"{r['preposted_wall_ms']:.1f} / {r['preposted_cpu_ms']:.2f} | "
                      f"{r['passes_wall_ms']:.1f} / {r['passes_cpu_ms']:.2f} | "
                      f"{r['mix_wall_ms']:.1f} / {r['mix_cpu_ms']:.2f} | {r['passes_wall_ratio']:.2f} | "
-                     f"**{r['wall_ratio']:.2f}** | "
+                     f"{_ratio_cell(r)} | "
                      f"{r['cpu_ratio']:.2f} | {r['preposted_wall_ratio']:.2f} |")
     return "\n".join(lines)
 
@@ -328,10 +352,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="timed rounds per variant, after one warm-up block (default %(default)s)")
     parser.add_argument("--block", type=int, default=10,
                         help="rounds per block; blocks of bare and mix_ rounds alternate (default %(default)s)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="federations per design, one after the other; each checksum's row is the run with the "
+                             "median mix_ / bare, the other runs' ratios beside it (default %(default)s)")
     parser.add_argument("--out", type=Path, help="also write the result rows as JSON to this file")
     args = parser.parse_args(argv)
-    if args.rounds < 1 or args.block < 1:
-        raise DflError("--rounds and --block must be at least 1")
+    if args.rounds < 1 or args.block < 1 or args.repeats < 1:
+        raise DflError("--rounds, --block and --repeats must be at least 1")
     checksums = parse_checksums(args.checksums)
     if "xxh3" in checksums and flat.KERNEL is not None:
         checksums += (TWO_PASS,)
@@ -340,13 +367,19 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     rows = []
     for design in args.designs.split(","):
-        rows += measure(args.topology, design, num_params=num_params, checksums=checksums, rounds=args.rounds,
-                        block=args.block)
-        print("\n".join(format_rows(rows[-len(checksums):]).splitlines()[2:]), flush=True)
+        runs = []
+        for k in range(args.repeats):
+            runs.append(measure(args.topology, design, num_params=num_params, checksums=checksums,
+                                rounds=args.rounds, block=args.block))
+            if args.repeats > 1:
+                print(f"{design}, run {k + 1} of {args.repeats}:", flush=True)
+            print("\n".join(format_rows(runs[-1]).splitlines()[2:]), flush=True)
+        rows += median_run(runs) if args.repeats > 1 else runs[0]
     size = f"{args.input_size}x{args.input_size}"
     what = f"{num_params} parameters" if args.params is not None else f"{args.model} {size}"
+    repeats = f"; of {args.repeats} federations, the one with the median mix_ / bare" if args.repeats > 1 else ""
     report(rows, format_rows, f"{what} ({rows[0]['message_bytes']:,} B), links off, no compute, {args.rounds} rounds "
-           "per variant; median over rounds of the slowest silo", args.out)
+           f"per variant; median over rounds of the slowest silo{repeats}", args.out)
     return 0
 
 
