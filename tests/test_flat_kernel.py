@@ -168,16 +168,42 @@ def test_mix_received_answers_as_verify_and_mixes_as_lerp(name, poison):
     assert flat.MIX_IN_ONE_PASS  # this host's torch rounds lerp as the kernel does (checked at import)
 
 
-def test_take_storage_moves_the_model_without_copying():
+@pytest.mark.parametrize("swap", [True, False], ids=["storages trade memory", "parameters re-pointed"])
+def test_take_storage_moves_the_model_without_copying(swap, monkeypatch):
+    if swap and not flat.SWAP_STORAGE:
+        pytest.skip("this torch cannot trade two storages' memory")
+    monkeypatch.setattr(flat, "SWAP_STORAGE", swap)
     model = torch.nn.Linear(20, 30)
     msg = flat.flatten_into(model)
-    box = FlatMessage(msg.num_params)
-    box.share_layout(msg)
-    box.payload.copy_(torch.arange(msg.num_params, dtype=torch.float32))
-    where = box.buffer.data_ptr()
-    msg.take_storage(box)
-    assert msg.buffer.data_ptr() == where and box.buffer.data_ptr() != where
-    assert torch.equal(torch.cat([p.detach().flatten() for p in model.parameters()]), msg.params)
+    box, other = FlatMessage(msg.num_params), FlatMessage(msg.num_params)
+    for b in (box, other):
+        b.share_layout(msg)
+    for rounds, b in enumerate((box, other, box, other), start=1):  # as the Mixer's inbox pairs alternate
+        b.payload.copy_(torch.arange(msg.num_params, dtype=torch.float32) * rounds)
+        b.seal(round=rounds, sender=2, virtual_s=0.0, wall_s=0.0)
+        where = b.buffer.data_ptr()
+        msg.take_storage(b)
+        assert msg.buffer.data_ptr() == where and b.buffer.data_ptr() != where
+        flat_model = torch.cat([p.detach().flatten() for p in model.parameters()])
+        assert torch.equal(flat_model, torch.arange(msg.num_params, dtype=torch.float32) * rounds)
+        # the numpy views the checks read moved with the memory: header and checksum are what was sealed in it
+        assert msg.read_header()["round"] == rounds and msg.verify("xxh3") == (msg.read_header()["crc32"], True)
+        assert b.read_header()["round"] != rounds
     with torch.no_grad():
         model.weight.add_(1.0)  # the model writes into the message it now lives in
-    assert msg.params[0] == 1.0 and box.params[0] != 1.0
+    assert msg.params[0] == 1.0 and box.params[0] != 1.0 and other.params[0] != 1.0
+    msg.seal(round=9, sender=0, virtual_s=0.0, wall_s=0.0)
+    assert msg.verify("xxh3")[0] == msg.read_header()["crc32"]  # the seal hashes what the model now holds
+
+
+def test_a_buffer_inside_a_larger_storage_is_moved_by_re_pointing():
+    model = torch.nn.Linear(4, 3)
+    msg = flat.flatten_into(model)
+    numel = flat.message_numel(msg.num_params)
+    big = torch.zeros(numel + 16)
+    box = FlatMessage(msg.num_params, buffer=big[16:])  # not its storage, whole: trading storages would move more
+    box.share_layout(msg)
+    box.payload.fill_(3.0)
+    msg.take_storage(box)
+    assert torch.equal(model.weight.detach(), torch.full((3, 4), 3.0))
+    assert msg.buffer.data_ptr() == big.data_ptr() + 16 * 4 and big[:16].eq(0).all()

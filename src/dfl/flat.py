@@ -214,9 +214,31 @@ class Sealed:
         return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
 
 
-#: A FlatMessage's attributes that belong to its buffer, traded by :meth:`FlatMessage.take_storage`.
+def _swaps_storage() -> bool:
+    """Whether this torch trades two storages' memory in place (``UntypedStorage._swap_data_ptr_``, a private
+    method, so checked once at import): every tensor viewing either storage then reads the other's memory."""
+    swap = getattr(torch.UntypedStorage, "_swap_data_ptr_", None)
+    if swap is None:
+        return False
+    a, b = torch.zeros(8), torch.ones(8)
+    view = a[2:5]
+    try:
+        swap(a.untyped_storage(), b.untyped_storage())
+    except (RuntimeError, TypeError):
+        return False
+    return bool(view.eq(1).all() and a.eq(1).all() and b.eq(0).all())
+
+
+#: Whether :meth:`FlatMessage.take_storage` moves a model by trading the two storages' memory (one call) instead
+#: of re-pointing each parameter.
+SWAP_STORAGE = _swaps_storage()
+
+#: A FlatMessage's attributes that belong to its buffer, traded by :meth:`FlatMessage.take_storage` when it
+#: re-points the model's parameters.
 _STORAGE = ("buffer", "payload", "params", "tracker", "header", "_payload_np", "_payload_bytes", "_header_np",
             "_finite_view", "_param_views")
+#: The ones that hold raw addresses (numpy views), which stay with their memory when the storages trade it.
+_RAW_VIEWS = ("_payload_np", "_payload_bytes", "_header_np")
 
 
 class FlatMessage(Sealed):
@@ -290,11 +312,27 @@ class FlatMessage(Sealed):
         assert (self.num_params, self.copies) == (model_message.num_params, model_message.copies)
         self._param_views = [self.params[at : at + math.prod(shape)].view(shape) for at, shape in model_message._layout]
 
+    def _owns_storage(self) -> bool:
+        """Whether the buffer is its storage, whole (as a buffer this class allocates is)."""
+        storage = self.buffer.untyped_storage()
+        return self.buffer.storage_offset() == 0 and storage.nbytes() == self.nbytes
+
     def take_storage(self, other: FlatMessage) -> None:
         """Trade buffers with ``other`` (made by :meth:`share_layout`): this message's payload becomes what
         ``other`` held, and the model parameters bound to it (:func:`flatten_into`) now live in that memory.
-        No data is copied; a few dozen ``Parameter.data`` assignments re-point the model."""
+
+        No data is copied. Where torch allows (:data:`SWAP_STORAGE`) the two storages trade their memory in one
+        call, so every tensor on this message's storage (its buffer and views, the model's parameters) reads
+        what ``other`` held and no Python object is re-pointed; otherwise the buffers' tensors trade places and
+        a few dozen ``Parameter.data`` assignments re-point the model."""
         assert (self.num_params, self.copies) == (other.num_params, other.copies)
+        if SWAP_STORAGE and self._owns_storage() and other._owns_storage():
+            self.buffer.untyped_storage()._swap_data_ptr_(other.buffer.untyped_storage())
+            for name in _RAW_VIEWS:  # numpy's views point at memory, not at a storage: they go with the memory
+                mine, theirs = getattr(self, name), getattr(other, name)
+                setattr(self, name, theirs)
+                setattr(other, name, mine)
+            return
         for name in _STORAGE:
             mine, theirs = getattr(self, name), getattr(other, name)
             setattr(self, name, theirs)
