@@ -16,6 +16,7 @@ import pytest
 import torch
 
 from dfl import slots
+from dfl.allocator import tuned
 from dfl.errors import DflError
 from dfl.runlog import read_jsonl
 from dfl.torchrun import parse
@@ -178,6 +179,11 @@ def test_forked_and_fresh_silos_train_the_same_model(tmp_path, synth4):
     assert all(r["preloaded"] and r["preloaded"]["cpu_s"] > 0.5 for r in forked)  # torch was imported once, there
     assert all(r["preloaded"] is None and r["imports_s"]["torch"] > 0 for r in fresh)
     assert all("torch" not in r["imports_s"] for r in forked)
+    # dfl.torchrun starts its silos with glibc told to keep freed memory (dfl.allocator); plain torchrun does not
+    assert all(r["glibc_tunables"] == {**os.environ, **tuned(os.environ)}.get("GLIBC_TUNABLES") for r in forked)
+    assert "GLIBC_TUNABLES" in os.environ or all("trim_threshold" in r["glibc_tunables"] for r in forked)
+    assert all(r["glibc_tunables"] == os.environ.get("GLIBC_TUNABLES") for r in fresh)
+    assert all(r["minor_faults"] > 0 for r in forked + fresh)
     uss = {k: sum(r["memory_mb"]["first_round"]["uss"] for r in rs) / 4 for k, rs in (("forked", forked),
                                                                                        ("fresh", fresh))}
     assert uss["forked"] < 0.6 * uss["fresh"], uss  # the imports' pages are shared, not held per silo

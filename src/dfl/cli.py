@@ -38,7 +38,7 @@ import threading
 import time
 from pathlib import Path
 
-from dfl import config, topology
+from dfl import allocator, config, topology
 from dfl.children import stopping_with
 from dfl.errors import DflError, run_cli
 
@@ -236,6 +236,7 @@ def run(args: argparse.Namespace, module: str = "dfl.silo", extra_ranks: int = 0
                            fork=not args.exec)
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
+    env.update(allocator.tuned(env))  # as dfl.torchrun sets it, so --exec's fresh silos get it too
     # one machine: keep gloo on loopback unless the user picked an interface
     env.setdefault("GLOO_SOCKET_IFNAME", "lo")
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import yaml
 
-from dfl import assets, config, metrics, topology
+from dfl import allocator, assets, config, metrics, topology
 from dfl.children import stopping_with
 from dfl.errors import DflError, run_cli
 from dfl.runlog import setup_logging
@@ -94,8 +94,9 @@ def run_cell(cfg: config.Config, method: str, steps: int | None = None) -> dict:
         cmd = [sys.executable, "-m", "dfl.torchrun", "--standalone", "--nproc-per-node", str(n),
                "-m", module, "--config", str(cfg_path), "--overwrite"]
     with open(run_dir / "log.txt", "w") as logf, stopping_with() as stop:  # a SIGTERM stops the cell's processes too
+        # CLL starts with the allocator settings dfl.torchrun gives the silos, so the methods' wall times compare
         proc = stop.attach(subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT,
-                                            env={**os.environ, "OMP_NUM_THREADS": "1"}))
+                                            env={**os.environ, "OMP_NUM_THREADS": "1", **allocator.tuned(os.environ)}))
         try:
             code = proc.wait()
         except BaseException:  # Ctrl-C (torchrun has it too) or a kill -INT to the runner alone: stop the cell

@@ -482,7 +482,9 @@ def write_process_report(path: Path, startup_s: float, memory_first: dict | None
     create time, CPU 0); ``imports_s`` the inclusive import time of torch, cv2, matplotlib and torch._dynamo where
     imported at all, ``imports_cpu_s`` the same in CPU seconds, ``imports_at`` when each finished; ``memory_mb``
     USS/PSS/RSS at the first round and now, at the end; ``preloaded`` (forked by :mod:`dfl.torchrun`): the wall and
-    CPU seconds the launcher spent importing, once for every silo (its imports are then not this process's).
+    CPU seconds the launcher spent importing, once for every silo (its imports are then not this process's);
+    ``glibc_tunables`` the allocator settings it started with (:mod:`dfl.allocator`) and ``minor_faults`` the page
+    faults it took, start-up included.
     """
     import resource
 
@@ -492,7 +494,9 @@ def write_process_report(path: Path, startup_s: float, memory_first: dict | None
               "phases": {k: t for k, (t, _) in phases.items()}, "cpu_s": {k: c for k, (_, c) in phases.items()},
               "imports_s": dict(_IMPORTS.seconds), "imports_cpu_s": dict(_IMPORTS.cpu_s),
               "imports_at": dict(_IMPORTS.done_at),
-              "memory_mb": {"first_round": memory_first, "end": memory_mb()}, "preloaded": preloaded()}
+              "memory_mb": {"first_round": memory_first, "end": memory_mb()}, "preloaded": preloaded(),
+              "glibc_tunables": os.environ.get("GLIBC_TUNABLES"),
+              "minor_faults": resource.getrusage(resource.RUSAGE_SELF).ru_minflt}
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(report))
     os.replace(tmp, path)

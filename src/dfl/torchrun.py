@@ -21,7 +21,9 @@ The fork server, not torchrun's agent, is what forks: the agent hosts the
 rendezvous store and runs threads, and a child forked from it inherits that
 store's sockets and any lock a thread held (a silo forked that way now and then
 hung connecting to the store); the fork server has neither. ``OMP_NUM_THREADS=1``
-is set before anything imports torch, so no intra-op thread pool exists to fork.
+is set before anything imports torch, so no intra-op thread pool exists to fork,
+and glibc's allocator is told to keep freed memory for the next step
+(:mod:`dfl.allocator`).
 
 Where this is not offered (not Linux) or ``--start-method``, ``--run-path`` or
 ``--no-python`` is given, the arguments go to torchrun unchanged. ``dfl run
@@ -39,6 +41,8 @@ import os
 import signal
 import sys
 from pathlib import Path
+
+from dfl import allocator
 
 #: Modules this launcher forks; anything else goes to torchrun as it is.
 FORKABLE = ("dfl.silo", "dfl.sfl")
@@ -114,6 +118,8 @@ def report_exit_codes() -> None:
 
 def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # before torch is imported: no thread pool to fork
+    # read by glibc when each process starts: the fork server (and the silos forked from it) or each exec'd silo
+    os.environ.update(allocator.tuned(os.environ))
     args, module = parse(list(sys.argv[1:] if argv is None else argv))
     if module is not None:
         import multiprocessing

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dfl import assets, topology
+from dfl import allocator, assets, topology
 from dfl.errors import DflError
 from dfl.runlog import read_jsonl
 
@@ -32,8 +32,8 @@ def federation(topo_name: str, sets: dict, run_dir: Path, *, method: str = "dfl"
     for k, v in {"topology.name": topo_name, "output.dir": str(run_dir), "output.log_every": 0, **sets}.items():
         cmd += ["--set", f"{k}={v}"]
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True,
-                          env={**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"})
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "GLOO_SOCKET_IFNAME": "lo"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**env, **allocator.tuned(env)})  # as dfl run
     if proc.returncode != 0:
         lines = [line for line in proc.stderr.splitlines() if "error" in line.lower()]
         raise DflError(f"{topo_name} {method}: federation failed: {lines[0] if lines else proc.stderr[-300:]}")

@@ -22,8 +22,9 @@ neighbours, the rest) and how the machine's core-seconds were spent while it tra
 silos' training steps, their other threads and work, other processes, idle), and warns when other jobs took
 a noticeable share of the cores (the ratios then mean little).
 
-Every process it starts gets the same launch settings: glibc's allocator told to keep freed memory
-(:data:`MALLOC_TUNABLES`; ``--no-malloc-tuning`` for the default) and, with ``--slice-ms``, a longer scheduler
+Every process it starts gets the same launch settings: glibc's allocator told to keep freed memory, as
+``dfl run`` starts its silos (:mod:`dfl.allocator`; ``--no-malloc-tuning`` for glibc's defaults) and, with
+``--slice-ms``, a longer scheduler
 time slice. dfl / limit then divides cleanly into the share of the cores spent in training steps and the
 step's CPU cost alone against in the federation; both are printed.
 """
@@ -51,7 +52,7 @@ import numpy as np
 import psutil
 import torch
 
-from dfl import delay, mixing, overlay, slots, topology
+from dfl import allocator, delay, mixing, overlay, slots, topology
 from dfl.bench.common import BASE_CONFIG, column, federation, machine, silo_rows, synth_sets
 from dfl.config import load_config
 from dfl.data import Frames, load_frames, partition
@@ -72,17 +73,11 @@ ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 # ------------------------------------------------------------------ launch settings
 
-#: glibc's allocator, for every process the benchmark starts. By default it hands the freed activations of a
-#: step back to the kernel (heap trimming, and fresh mmaps for large blocks), and the next step faults them in
-#: again as zeroed pages: about 3,000 page faults and several ms of system time per FADNet 64x64 step here.
-#: Keeping blocks up to 32 MiB in the heap and up to 256 MiB free at its top takes that to nearly none
-#: (the peak memory is the same; it is only not returned between steps).
-MALLOC_TUNABLES = "glibc.malloc.mmap_threshold=33554432:glibc.malloc.trim_threshold=268435456"
-
-
-def malloc_env() -> dict[str, str]:
-    """``GLIBC_TUNABLES`` with :data:`MALLOC_TUNABLES` added to any the caller set (other C libraries ignore it)."""
-    return {"GLIBC_TUNABLES": ":".join(filter(None, (os.environ.get("GLIBC_TUNABLES"), MALLOC_TUNABLES)))}
+def malloc_env(tuning: bool) -> dict[str, str]:
+    """The allocator settings every process of the benchmark starts with: dfl's (:mod:`dfl.allocator`, what
+    ``dfl run`` gives its silos) or, without ``tuning``, glibc's defaults for all of them (the federation's
+    launcher is told not to add dfl's)."""
+    return allocator.tuned(os.environ) if tuning else {allocator.OPT_OUT: "0"}
 
 
 class SchedAttr(ctypes.Structure):
@@ -571,8 +566,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="skip the limit's second form, one process per silo on the shared cores (it separates "
                              "the cost of many processes on few cores from dfl's own)")
     parser.add_argument("--no-malloc-tuning", action="store_true",
-                        help="start every process with glibc's default allocator settings, as dfl's launcher does "
-                             f"today, instead of GLIBC_TUNABLES={MALLOC_TUNABLES} (fewer page faults per step)")
+                        help="start every process, the federation's too, with glibc's default allocator settings "
+                             "instead of the ones dfl's launcher gives silos (dfl.allocator: fewer page faults per "
+                             "step)")
     parser.add_argument("--slice-ms", type=float, default=0.0,
                         help="time slice in ms that the scheduler gives every process of the run (Linux 6.12+; "
                              "0.1 to 100), so fewer switches between the many processes on few cores; 0 keeps the "
@@ -588,11 +584,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.slice_ms and not 0.1 <= args.slice_ms <= 100:
         parser.error(f"--slice-ms must be 0 or in [0.1, 100], got {args.slice_ms:g}")
     row = run(args)
-    allocator = "glibc default" if args.no_malloc_tuning else "tuned"
+    malloc = "glibc default" if args.no_malloc_tuning else "tuned (dfl.allocator)"
     slice_ms = "(not shown)" if row["slice_ms"] is None else f"{row['slice_ms']:g}"
     print(f"{machine()}; {args.model} {args.input_size}x{args.input_size} ({args.norm} norm), batch "
           f"{args.batch_size}, {row['silos']} silos on {args.topology}/{args.design}, {args.rounds} rounds "
-          f"({args.warmup_rounds} untimed), links off; allocator {allocator}, time slice {slice_ms} ms\n")
+          f"({args.warmup_rounds} untimed), links off; allocator {malloc}, time slice {slice_ms} ms\n")
     print(format_report(row))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -606,8 +602,9 @@ def run(args: argparse.Namespace) -> dict:
     # before anything starts: the limit's processes, the silos and the simulation all run with it
     slice_ms = set_time_slice(args.slice_ms) if args.slice_ms else time_slice_ms()
     common = {"input_size": args.input_size, "batch_size": args.batch_size, "norm": args.norm}
-    env = malloc_env() if not args.no_malloc_tuning else {}
+    env = malloc_env(not args.no_malloc_tuning)
     with tempfile.TemporaryDirectory() as tmp, environ(**env):
+        tunables = os.environ.get("GLIBC_TUNABLES")
         data = Path(tmp) / "synth"  # made here as the silos would make it; every measurement reads it
         prepare_data(load_config(BASE_CONFIG, [f"{k}={v}" for k, v in synth_sets(
             data, input_size=args.input_size, frames=args.frames, test_frames=TEST_FRAMES).items()]), n)
@@ -630,7 +627,7 @@ def run(args: argparse.Namespace) -> dict:
     return {"topology": args.topology, "silos": n, "design": args.design, "model": args.model, "norm": args.norm,
             "input_size": args.input_size, "batch_size": args.batch_size, "rounds": args.rounds,
             "warmup_rounds": args.warmup_rounds, "cores": os.cpu_count(), "slice_ms": slice_ms,
-            "glibc_tunables": env.get("GLIBC_TUNABLES"), "simulation_threads": threads, "simulation_samples_per_s": sim,
+            "glibc_tunables": tunables, "simulation_threads": threads, "simulation_samples_per_s": sim,
             "dfl_samples_per_s": mp_rate, "ratio": mp_rate / sim, "compute_slots": slots.resolve("auto", n),
             "dfl_slots_samples_per_s": slots_rate,
             "ratio_slots_to_limit": slots_rate / limit["samples_per_s"] if slots_rate else None,
