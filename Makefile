@@ -86,7 +86,7 @@ bench-scale: setup
 	$(PY) -m dfl.bench.scale --topologies gaia,nws,geant --out bench/scale.json
 
 ## Mixer.mix_ against a bare gloo exchange of the same FADNet 200x200 buffer, 11 silos on gaia, links off;
-## three federations, each checksum reported from the median one (about 5 minutes)
+## three federations, each checksum reported from the median one (about 2 minutes)
 bench-exchange: setup
 	$(PY) -m dfl.bench.exchange --topology gaia --designs ring --rounds 100 --repeats 3 --out bench/exchange.json
 
