@@ -35,7 +35,8 @@ def test_report_quotes_the_result_files(tmp_path):
         "topology": "gaia", "silos": 11, "design": "ring", "message_bytes": 1259200, "checksum": "xxh3", "rounds": 100,
         "bare_wall_ms": 8.0, "bare_cpu_ms": 1.0, "preposted_wall_ms": 7.5, "preposted_cpu_ms": 1.0,
         "passes_wall_ms": 12.0, "passes_cpu_ms": 1.8, "passes_wall_ratio": 1.5, "mix_wall_ms": 13.0,
-        "mix_cpu_ms": 2.0, "wall_ratio": 13.0 / 8.0, "cpu_ratio": 2.0, "preposted_wall_ratio": 13.0 / 7.5}]))
+        "mix_cpu_ms": 2.0, "wall_ratio": 13.0 / 8.0, "cpu_ratio": 2.0, "preposted_wall_ratio": 13.0 / 7.5,
+        "machine": "2 cores, AMD EPYC, 32 MB L3"}]))
     (tmp_path / "scale.json").write_text(json.dumps([{
         "topology": "geant", "silos": 40, "total_s": 120.0, "startup_max_s": 80.0, "startup_mean_s": 70.0,
         "startup_per_silo_s": 2.0, "rss_mean_mb": 300.0, "rss_max_mb": 320.0, "rss_total_mb": 12288.0}]))
@@ -45,7 +46,8 @@ def test_report_quotes_the_result_files(tmp_path):
     assert "Ratio dfl / simulation: **1.25**" in text
     assert "| physical limit: one process per core, stepping alone | 550 |" in text
     assert "Ratio dfl / limit: **0.91**" in text
-    assert "## Exchange overhead" in text
+    assert "## Exchange overhead\n\n`python -m dfl.bench.exchange`\n\nMeasured on: 2 cores, AMD EPYC, 32 MB L3.\n" in text
+    assert text.count("Measured on:") == 1  # the other result files here name no machine (written before they did)
     assert "| gaia | 11 | ring | xxh3 | 8.0 / 1.00 | 7.5 / 1.00 | 12.0 / 1.80 | 13.0 / 2.00 | 1.50 | **1.62** |" in text
     assert "| geant | 40 | exec | 80.0 | 2.00 | 300 / 320 | 12.0 | 120 |" in text
     assert "## Runtime overhead" in text and "(not run)" in text  # comm.json is missing

@@ -18,6 +18,7 @@ import torch
 
 from dfl import flat
 from dfl.bench import exchange
+from dfl.bench.common import machine
 from dfl.comm import Mixer, problem_with
 from dfl.flat import CHECKSUMS, HEADER_FIELDS, KIND_SCALE, FlatMessage, available_checksums
 from dfl.links import LinkLayer
@@ -257,6 +258,7 @@ def test_the_benchmark_runs_end_to_end_at_a_tiny_size(tmp_path, capsys):
     assert [r["checksum"] for r in rows] == available_checksums() + [exchange.TWO_PASS] * (flat.KERNEL is not None)
     for r in rows:
         assert r["silos"] == 3 and r["design"] == "ring" and r["message_bytes"] == flat.message_numel(2000) * 4
+        assert r["machine"] == machine()  # the figures keep the machine they were measured on
         for key in ("wall_ratio", "cpu_ratio", "preposted_wall_ratio", "bare_wall_ms", "mix_wall_ms", "passes_wall_ms",
                     "passes_wall_ratio"):
             assert math.isfinite(r[key]) and r[key] > 0, (key, r)

@@ -181,7 +181,8 @@ def test_forked_and_fresh_silos_train_the_same_model(tmp_path, synth4):
     assert all("torch" not in r["imports_s"] for r in forked)
     # dfl.torchrun starts its silos with glibc told to keep freed memory (dfl.allocator); plain torchrun does not
     assert all(r["glibc_tunables"] == {**os.environ, **tuned(os.environ)}.get("GLIBC_TUNABLES") for r in forked)
-    assert "GLIBC_TUNABLES" in os.environ or all("trim_threshold" in r["glibc_tunables"] for r in forked)
+    if tuned(os.environ):  # unless the environment already names both settings, or opts out
+        assert all("glibc.malloc.trim_threshold" in r["glibc_tunables"] for r in forked)
     assert all(r["glibc_tunables"] == os.environ.get("GLIBC_TUNABLES") for r in fresh)
     assert all(r["minor_faults"] > 0 for r in forked + fresh)
     uss = {k: sum(r["memory_mb"]["first_round"]["uss"] for r in rs) / 4 for k, rs in (("forked", forked),

@@ -8,11 +8,14 @@ up to 256 MiB free at its top means a step reuses what the previous one freed: a
 memory is the same, it is only not returned between steps. ``python -m dfl.bench.throughput``
 measures both ways (``--no-malloc-tuning``).
 
-The settings travel in ``GLIBC_TUNABLES``, which glibc reads when a process starts, so they are
-set by whatever starts one: :mod:`dfl.torchrun` for its fork server and silos (and so ``dfl run``,
-``dfl sfl``, the table runner and the benchmarks), the table runner for CLL. A tunable the user's
-own ``GLIBC_TUNABLES`` names is left as they set it; ``DFL_MALLOC_TUNING=0`` leaves the allocator
-at glibc's defaults. Other C libraries ignore the variable.
+The settings travel in ``GLIBC_TUNABLES``, which glibc reads when a process starts, so whatever
+starts a training process sets them: ``dfl run`` and ``dfl sfl`` for torchrun (forked or
+``--exec``), :mod:`dfl.torchrun` for its fork server and silos (the table runner, the benchmarks
+and the tests launch through it), the table runner for CLL, and the benchmarks for the processes
+they spawn themselves. A tunable the user's own ``GLIBC_TUNABLES`` names is left as they set it
+(glibc's older ``MALLOC_*_`` variables are not read: the tunables take precedence over them);
+``DFL_MALLOC_TUNING=0`` leaves the allocator at glibc's defaults. Other C libraries ignore the
+variable.
 """
 
 from __future__ import annotations

@@ -287,8 +287,8 @@ class ReceivedAverage:
             self.running.payload.lerp_(self.own.payload, w)
 
     def finish(self) -> None:
-        """The average becomes the model's buffer (parameters re-pointed, nothing copied); call once no send
-        reads the model's old buffer."""
+        """The average becomes the model's (:meth:`FlatMessage.take_storage`: nothing copied); call once no send
+        or receive is posted on either buffer."""
         if self.running is not self.own:
             self.own.take_storage(self.running)
 

@@ -268,7 +268,8 @@ class FlatMessage(Sealed):
         self.tracker = self.buffer[num_params:size] if copies == 2 else None
         self.header = self.buffer[size + size % 2 :].view(torch.float64)
         # Views made once: the checksum reads the payload's bytes and the header is read and written in
-        # place, so no round allocates (the buffer's memory never moves, parameters are views into it).
+        # place, so no round allocates (parameters are views into the buffer; when take_storage moves the
+        # buffer's memory, these numpy views move with it).
         self._payload_np = self.payload.numpy()
         self._payload_bytes = self._payload_np.data
         self._header_np = self.header.numpy()
@@ -276,7 +277,8 @@ class FlatMessage(Sealed):
         self._one_pass = self._payload_bytes.nbytes >= KERNEL_MIN_BYTES
         self._init_checks(checksum)
         # The model parameters living in this buffer (flatten_into), their (offset, shape), and views of that
-        # layout into this buffer: take_storage moves a model between buffers by re-pointing them.
+        # layout into this buffer: where the storages cannot trade memory, take_storage re-points the parameters
+        # to them.
         self._bound: list[nn.Parameter] = []
         self._layout: list[tuple[int, torch.Size]] = []
         self._param_views: list[torch.Tensor] = []

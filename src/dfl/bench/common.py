@@ -102,8 +102,9 @@ def report(rows: list[dict], format_rows, heading: str, out: Path | None) -> Non
     """Print the result table under a line naming the machine, and save the rows as JSON."""
     import json
 
-    print(f"\n{machine()}; {heading}\n")
+    where = machine()
+    print(f"\n{where}; {heading}\n")
     print(format_rows(rows))
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(rows, indent=2))
+        out.write_text(json.dumps([{**row, "machine": where} for row in rows], indent=2))  # figures with their machine

@@ -54,7 +54,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from dfl import delay, flat, mixing, overlay, topology
+from dfl import allocator, delay, flat, mixing, overlay, topology
 from dfl.bench.common import report
 from dfl.comm import Mixer, ReceivedAverage
 from dfl.errors import DflError, run_cli
@@ -365,6 +365,7 @@ def main(argv: list[str] | None = None) -> int:
     num_params = args.params if args.params is not None else model_params(args.model, args.input_size)
     os.environ.setdefault("GLOO_SOCKET_IFNAME", "lo")  # loopback only, as dfl run sets it
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.update(allocator.tuned(os.environ))  # the silos it spawns start as dfl run starts them
     rows = []
     for design in args.designs.split(","):
         runs = []

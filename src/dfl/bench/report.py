@@ -24,8 +24,14 @@ def _load(path: Path):
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def measured_on(rows: list[dict] | None) -> str:
+    """A line naming the machine a section's figures came from, where its result file says (newer ones do)."""
+    where = sorted({r["machine"] for r in rows or [] if r.get("machine")})
+    return f"Measured on: {'; '.join(where)}.\n\n" if where else ""
+
+
 def build_report(folder: Path) -> str:
-    parts = [f"# dfl benchmarks\n\nMachine: {machine()}. Commands: `make bench` "
+    parts = [f"# dfl benchmarks\n\nReport written on: {machine()}. Commands: `make bench` "
              "(each section names its own command).\n"]
     conv = _load(folder / "convergence" / "convergence.json")
     parts.append("## Wall-clock convergence\n\n`python -m dfl.bench.convergence --out bench/convergence`\n")
@@ -42,16 +48,17 @@ def build_report(folder: Path) -> str:
     link_files = sorted(folder.glob("links-*.json"))
     parts.append("## Emulation fidelity\n\n`python -m dfl.bench.links --topology T --designs ring,mst,mbst,star,complete`\n")
     rows = [r for f in link_files for r in json.loads(f.read_text())]
-    parts.append((links.format_rows(rows) if rows else "(not run)") + "\n")
+    parts.append((measured_on(rows) + links.format_rows(rows) if rows else "(not run)") + "\n")
     for name, title, module in (("comm.json", "Runtime overhead", comm), ("exchange.json", "Exchange overhead", exchange),
                                 ("scale.json", "Memory and scale", scale)):
         data = _load(folder / name)
         parts.append(f"## {title}\n\n`python -m dfl.bench.{module.__name__.rsplit('.', 1)[1]}`\n")
-        parts.append((module.format_rows(data) if data else "(not run)") + "\n")
+        parts.append(measured_on(data) + (module.format_rows(data) if data else "(not run)") + "\n")
     tp = _load(folder / "throughput.json")
     parts.append("## Throughput against the machine's limit and a one-process simulation\n\n"
                  "`python -m dfl.bench.throughput`\n")
     if tp:
+        parts.append(measured_on([tp]))
         limit = tp.get("limit_samples_per_s")
         parts.append(f"{tp['model']} {tp['input_size']}x{tp['input_size']}, batch {tp['batch_size']}, {tp['silos']} silos, "
                      f"{tp['rounds']} rounds, {tp['cores']} cores.\n\n| runtime | samples/s |\n|---|---:|\n"

@@ -584,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.slice_ms and not 0.1 <= args.slice_ms <= 100:
         parser.error(f"--slice-ms must be 0 or in [0.1, 100], got {args.slice_ms:g}")
     row = run(args)
-    malloc = "glibc default" if args.no_malloc_tuning else "tuned (dfl.allocator)"
+    malloc = f"GLIBC_TUNABLES={row['glibc_tunables']}" if row["glibc_tunables"] else "glibc defaults"
     slice_ms = "(not shown)" if row["slice_ms"] is None else f"{row['slice_ms']:g}"
     print(f"{machine()}; {args.model} {args.input_size}x{args.input_size} ({args.norm} norm), batch "
           f"{args.batch_size}, {row['silos']} silos on {args.topology}/{args.design}, {args.rounds} rounds "
@@ -626,7 +626,7 @@ def run(args: argparse.Namespace) -> dict:
     split = time_split(rows, args.warmup_rounds)
     return {"topology": args.topology, "silos": n, "design": args.design, "model": args.model, "norm": args.norm,
             "input_size": args.input_size, "batch_size": args.batch_size, "rounds": args.rounds,
-            "warmup_rounds": args.warmup_rounds, "cores": os.cpu_count(), "slice_ms": slice_ms,
+            "warmup_rounds": args.warmup_rounds, "cores": os.cpu_count(), "machine": machine(), "slice_ms": slice_ms,
             "glibc_tunables": tunables, "simulation_threads": threads, "simulation_samples_per_s": sim,
             "dfl_samples_per_s": mp_rate, "ratio": mp_rate / sim, "compute_slots": slots.resolve("auto", n),
             "dfl_slots_samples_per_s": slots_rate,
