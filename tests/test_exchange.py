@@ -232,6 +232,55 @@ def test_mix_allocates_nothing_per_round(tmp_path):
             assert got["python_peak"] < payload_bytes / 8, (rank, name, got["python_peak"])
 
 
+def point_to_point_worker(rank, world, out_dir):
+    import torch.distributed as dist
+
+    from dfl.comm import PointToPoint
+
+    p2p, calls = PointToPoint(), []
+
+    class Counted:  # in front of the process group: what reaches its own send and recv
+        def __init__(self, group):
+            self.group = group
+
+        def send(self, tensors, dst, tag):
+            calls.append("group.send")
+            return self.group.send(tensors, dst, tag)
+
+        def recv(self, tensors, src, tag):
+            calls.append("group.recv")
+            return self.group.recv(tensors, src, tag)
+
+    p2p.world = Counted(p2p.world)
+    peer = 1 - rank
+
+    def swap(value: float) -> float:
+        got = torch.zeros(4)
+        recv, send = p2p.irecv(got, peer), p2p.isend(torch.full((4,), value), peer)
+        recv.wait()
+        send.wait()
+        return got[0].item()
+
+    direct = swap(float(rank))
+    isend, irecv = dist.isend, dist.irecv
+    dist.isend = lambda tensor, dst: (calls.append("dist.isend"), isend(tensor, dst=dst))[1]  # as dfl.audit does
+    dist.irecv = lambda tensor, src: (calls.append("dist.irecv"), irecv(tensor, src=src))[1]
+    try:
+        through = swap(10.0 + rank)
+    finally:
+        dist.isend, dist.irecv = isend, irecv
+    (Path(out_dir) / f"p2p_{rank}.json").write_text(json.dumps({"calls": calls, "got": [direct, through]}))
+
+
+def test_point_to_point_posts_on_the_group_unless_torch_functions_were_replaced(tmp_path):
+    spawn(point_to_point_worker, 2, str(tmp_path))
+    for rank in range(2):
+        result = json.loads((tmp_path / f"p2p_{rank}.json").read_text())
+        assert result["got"] == [1 - rank, 11 - rank]
+        # torch's own functions: straight to the group; replaced ones (an audit, a stand-in): through them
+        assert result["calls"] == ["group.recv", "group.send", "dist.irecv", "dist.isend"], rank
+
+
 # ---------------------------------------------------------------------------------------- the benchmark
 
 TRIANGLE = """graph [

@@ -113,6 +113,35 @@ def test_non_finite_values_sealed_by_the_sender_are_refused():
     assert check(msg) == "holds non-finite values"
 
 
+EDGE_VALUES = {
+    "round": [ROUND, ROUND - 1, ROUND + 0.5, NAN, INF, -0.0],
+    "sender": [SENDER, 0.0, SENDER + 1e-9, NAN],
+    "virtual_s": [VIRTUAL_S, 0.0, -0.0, -1e-300, comm.MAX_TIME_S, comm.MAX_TIME_S * (1 + 1e-15), 1.0 + comm.VIRTUAL_AHEAD_S,
+                  NAN, INF],
+    "wall_s": [WALL_S, 0.0, comm.MAX_TIME_S, WALL_S + 0.5 + comm.WALL_AHEAD_S, WALL_S + 0.5 + 1.5, NAN, -INF],
+    "crc32": [None, 0.0, 2.0**53 - 1, 2.0**53, 2 * 2.0**32 + 0.5, 3 * 2.0**32, -1.0, NAN],  # None: as sealed
+}
+
+
+@pytest.mark.parametrize("field", list(EDGE_VALUES))
+@pytest.mark.parametrize("clocks", [{}, {"virtual_now": 1.0, "wall_now": WALL_S + 0.5}, {"virtual_now": NAN}])
+def test_the_quick_accept_agrees_with_the_field_by_field_checks(field, clocks):
+    # header_problem passes a usual header in a few comparisons and sends every other one through
+    # field_problem: for each edge value of each field, both must give the same answer.
+    for value in EDGE_VALUES[field]:
+        msg = sealed() if value is None else sealed(**{field: value})
+        quick, head = comm.header_problem(msg, SENDER, ROUND, **clocks)
+        assert quick == comm.field_problem(head, SENDER, ROUND, **clocks), (field, value)
+
+
+def test_the_quick_accept_refuses_a_kind_this_silo_cannot_compute(monkeypatch):
+    from dfl import flat
+
+    msg = sealed()
+    monkeypatch.setitem(flat.IMPLEMENTATIONS, msg.checksum_name, None)  # as on an install without its package
+    assert check(msg).startswith(f"uses checksum {msg.checksum_name}, which this silo cannot compute")
+
+
 def test_first_bad_field_is_the_one_named():
     got = check(sealed(round=NAN, sender=NAN, wall_s=NAN, crc32=NAN))
     assert got == "has round nan, not an integer"

@@ -49,7 +49,9 @@ What it does NOT see:
   ``os.scandir`` of that descriptor).
 
 The comm audit replaces the functions on the ``torch.distributed`` module, so every
-``dist.X(...)`` call site is covered (all of dfl's). It does not see a function
+``dist.X(...)`` call site is covered (all of dfl's; the Mixer posts through its
+process group's own methods only while ``dist.isend``/``dist.irecv`` are torch's,
+so with the audit on its messages go through the audited functions). It does not see a function
 bound before the audit was installed (``from torch.distributed import isend``),
 calls made through ``torch.distributed.distributed_c10d`` directly (torch's own
 internals: ``all_gather_object`` calling ``all_gather`` is recorded once, as
@@ -268,6 +270,9 @@ RECEIVES = frozenset({"recv", "irecv", "recv_object_list"})
 #: How far up the stack the dfl caller is looked for.
 MAX_FRAMES = 10
 _COMPREHENSIONS = frozenset({"<listcomp>", "<dictcomp>", "<setcomp>", "<genexpr>"})
+#: A module global listing the code objects of its functions that only pass a call on to ``torch.distributed``
+#: (``dfl.comm.PointToPoint``): the record names the function that called them instead.
+RELAYS = "__audit_relays__"
 #: At most this many tensor shapes per record (an all_to_all over many ranks).
 MAX_SHAPES = 8
 
@@ -312,7 +317,7 @@ def _caller() -> str:
 
     The rule: a call made by dfl code, directly or through a helper outside dfl,
     is attributed to the dfl function; a call from outside dfl (a test, a
-    notebook) to the function that made it.
+    notebook) to the function that made it. A relay (:data:`RELAYS`) is never the caller.
     """
     frame = sys._getframe(1)
     while frame is not None and frame.f_globals is globals():  # this module's wrappers
@@ -322,6 +327,9 @@ def _caller() -> str:
         if frame is None:
             break
         if frame.f_code.co_name in _COMPREHENSIONS:  # the function it runs in is the caller (3.12 inlines them)
+            frame = frame.f_back
+            continue
+        if frame.f_code in frame.f_globals.get(RELAYS, ()):  # a function that only passes the call on
             frame = frame.f_back
             continue
         module = _module_of(frame)

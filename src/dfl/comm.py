@@ -39,6 +39,7 @@ import networkx as nx
 import torch
 import torch.distributed as dist
 from torch import nn
+from torch.distributed import distributed_c10d
 
 from dfl import multigraph, overlay
 from dfl.compress import PublicCopy, WireMessage, is_keyframe, wire_nbytes
@@ -142,18 +143,38 @@ def _checksum_problem(value: float) -> str | None:
     return None
 
 
+#: Each checksum kind's algorithm: ``checksum_name`` as one lookup.
+_NAME_OF_KIND = {kind: name for name, kind in CHECKSUMS.items()}
+
+
 def header_problem(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
                    wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
-    """Why a received message's header must not be trusted, or None; with the header it read (once)."""
+    """Why a received message's header must not be trusted, or None; with the header it read (once).
+
+    The usual header passes in a few comparisons, each of which implies its field's check in
+    :func:`field_problem`; a header they do not pass (NaN included) gets those checks, which name the field. On a
+    core that ten other silos share a round's Python runs with cold caches, so the calls saved show in the round.
+    """
     head = msg.read_header()
-    problem = (_integer_problem("round", head["round"], round)
-               or _integer_problem("sender", head["sender"], sender)
-               or _time_problem("virtual_s", head["virtual_s"], virtual_now, VIRTUAL_AHEAD_S,
-                                "this silo's emulated clock")
-               or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
-                                "; wall-clock link emulation needs all silos on one host")
-               or _checksum_problem(head["crc32"]))
-    return problem, head
+    v, w, c = head["virtual_s"], head["wall_s"], head["crc32"]
+    if (head["round"] == round and head["sender"] == sender
+            and 0.0 <= v <= MAX_TIME_S and (virtual_now is None or v - virtual_now <= VIRTUAL_AHEAD_S)
+            and 0.0 <= w <= MAX_TIME_S and (wall_now is None or w - wall_now <= WALL_AHEAD_S)
+            and c.is_integer()  # and of a kind this silo computes, which bounds it to [0, 2**53)
+            and IMPLEMENTATIONS.get(_NAME_OF_KIND.get(int(c) // KIND_SCALE)) is not None):
+        return None, head
+    return field_problem(head, sender, round, virtual_now=virtual_now, wall_now=wall_now), head
+
+
+def field_problem(head: dict[str, float], sender: int, round: int, *, virtual_now: float | None = None,
+                  wall_now: float | None = None) -> str | None:
+    """:func:`header_problem`'s answer for a header already read, field by field in header order."""
+    return (_integer_problem("round", head["round"], round)
+            or _integer_problem("sender", head["sender"], sender)
+            or _time_problem("virtual_s", head["virtual_s"], virtual_now, VIRTUAL_AHEAD_S, "this silo's emulated clock")
+            or _time_problem("wall_s", head["wall_s"], wall_now, WALL_AHEAD_S, "this host's monotonic clock",
+                             "; wall-clock link emulation needs all silos on one host")
+            or _checksum_problem(head["crc32"]))
 
 
 def payload_problem(head: dict[str, float], crc: int, finite: bool) -> str | None:
@@ -167,7 +188,7 @@ def payload_problem(head: dict[str, float], crc: int, finite: bool) -> str | Non
 
 def header_checksum(head: dict[str, float]) -> str:
     """The algorithm a sound header's checksum field names."""
-    return checksum_name(int(head["crc32"]) // KIND_SCALE)
+    return _NAME_OF_KIND[int(head["crc32"]) // KIND_SCALE]
 
 
 def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
@@ -293,6 +314,34 @@ class ReceivedAverage:
             self.own.take_storage(self.running)
 
 
+class PointToPoint:
+    """Posts the Mixer's sends and receives on the default process group.
+
+    ``dist.isend``/``dist.irecv`` check their arguments and look the group up again on every call (some fifteen
+    Python calls each); the Mixer's buffers are made once and are float32 or bytes, so it posts through the group's
+    own ``send``/``recv`` instead. Wherever ``dist.isend``/``dist.irecv`` are not torch's own functions any more
+    (:mod:`dfl.audit` records through them; tests put an in-process stand-in for gloo there), every message goes
+    through them, so nothing is posted past whoever replaced them.
+    """
+
+    def __init__(self) -> None:
+        self.world = dist.group.WORLD if dist.is_available() and dist.is_initialized() else None
+
+    def isend(self, buffer: torch.Tensor, dst: int) -> dist.Work:
+        if dist.isend is distributed_c10d.isend and self.world is not None:
+            return self.world.send([buffer], dst, 0)
+        return dist.isend(buffer, dst=dst)
+
+    def irecv(self, buffer: torch.Tensor, src: int) -> dist.Work:
+        if dist.irecv is distributed_c10d.irecv and self.world is not None:
+            return self.world.recv([buffer], src, 0)
+        return dist.irecv(buffer, src=src)
+
+
+#: dfl.audit attributes a call made through these to their caller (Mixer._post, Mixer._send_now, ...).
+__audit_relays__ = frozenset({PointToPoint.isend.__code__, PointToPoint.irecv.__code__})
+
+
 class Mixer:
     """DPASGD's averaging step for one silo: ``theta_i <- sum_j A[i][j] theta_j``.
 
@@ -329,6 +378,7 @@ class Mixer:
         self.max_bad_messages = max_bad_messages
         self.rounds = rounds
         self.compression = compression
+        self.p2p = PointToPoint()
         numel = message.payload.numel()
         if compression == "none":
             def make():
@@ -363,6 +413,14 @@ class Mixer:
         self._estimate = {j: PublicCopy(numel) for j in view.in_weights} if compression != "none" else {}
         self._in_flight: list[tuple[int, dist.Work]] = []  # pipelined sends not yet waited on
         self._resend: list[int] = []  # groups whose message a checkpoint had in flight
+        # What every round would otherwise look up again. On a core shared with ten other silos a round's Python
+        # runs with cold caches, so each call saved shows in the round time (python -m dfl.bench.exchange).
+        self._me = view.name(view.rank)
+        self._peer = {j: view.name(j) for j in (*view.in_weights, *view.out_neighbours)}
+        self._out_nbytes = {o: self._outbox.get(view.every_out(o), message).nbytes for o in view.out_neighbours}
+        self._in_nbytes = {j: pair[0].nbytes for j, pair in self._inbox.items()}
+        self._plain_sends = set(self._groups) <= {1}  # no out-edge is pipelined
+        self._pipelined_groups = [every for every in self._groups if every > 1]
 
     def _within(self, round: int) -> bool:
         return self.rounds is None or round < self.rounds
@@ -370,7 +428,7 @@ class Mixer:
     def _post(self, j: int, due: int) -> None:
         box = self._inbox[j][self._slot[j]]
         self._slot[j] ^= 1
-        self._pending[j] = (due, box, dist.irecv(box.buffer, src=j))
+        self._pending[j] = (due, box, self.p2p.irecv(box.buffer, j))
 
     def _ensure_posted(self, round: int) -> None:
         """Post a receive on every in-edge that has none (the first round, or after ``last``), and resend
@@ -381,33 +439,34 @@ class Mixer:
                 if self._within(due):
                     self._post(j, due)
         for every in self._resend:
-            self._in_flight += [(o, dist.isend(self._outbox[every].buffer, dst=o)) for o in self._groups[every]]
+            self._in_flight += [(o, self.p2p.isend(self._outbox[every].buffer, o)) for o in self._groups[every]]
         self._resend = []
-
-    def _seal(self, box: FlatMessage | WireMessage, round: int, virtual_s: float, wall_s: float) -> None:
-        box.seal(round=round, sender=self.view.rank, virtual_s=virtual_s, wall_s=wall_s)
 
     def _send_now(self, round: int) -> dict[int, dist.Work]:
         """This round's messages: every out-edge used every round, and every out-edge in round 0."""
         virtual_s, wall_s = self.links.send_stamp()
-        now = {every: group for every, group in self._groups.items() if not multigraph.pipelined(every, round)}
+        if self._plain_sends:  # every group, every round
+            now = self._groups
+        else:
+            now = {every: group for every, group in self._groups.items() if not multigraph.pipelined(every, round)}
         if self.compression == "none":  # the live buffer, sealed once for every group
             if now:
-                self._seal(self.message, round, virtual_s, wall_s)
-            return {o: dist.isend(self.message.buffer, dst=o) for group in now.values() for o in group}
+                self.message.seal(round=round, sender=self.view.rank, virtual_s=virtual_s, wall_s=wall_s)
+            return {o: self.p2p.isend(self.message.buffer, o) for group in now.values() for o in group}
         sends: dict[int, dist.Work] = {}
         for every, group in now.items():
             box = self._outbox[every]
             self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(round))
-            self._seal(box, round, virtual_s, wall_s)
-            sends.update({o: dist.isend(box.buffer, dst=o) for o in group})
+            box.seal(round=round, sender=self.view.rank, virtual_s=virtual_s, wall_s=wall_s)
+            sends.update({o: self.p2p.isend(box.buffer, o) for o in group})
         return sends
 
     def _send_ahead(self, round: int) -> None:
         """After mixing in a strong round of a pipelined group: post the mixed parameters for its next strong round."""
-        for every, group in self._groups.items():
+        for every in self._pipelined_groups:
             if not multigraph.sends_ahead(every, round, self.rounds):
                 continue
+            group = self._groups[every]
             due = round + every
             box = self._outbox[every]
             if self.compression == "none":
@@ -415,8 +474,8 @@ class Mixer:
             else:
                 self._public[every].send_(self.message.payload, box, keyframe=is_keyframe(due))
             virtual_s, wall_s = self.links.send_stamp()
-            self._seal(box, due, virtual_s, wall_s)
-            self._in_flight += [(o, dist.isend(box.buffer, dst=o)) for o in group]
+            box.seal(round=due, sender=self.view.rank, virtual_s=virtual_s, wall_s=wall_s)
+            self._in_flight += [(o, self.p2p.isend(box.buffer, o)) for o in group]
 
     def mix_(self, round: int, *, last: bool = False) -> MixStats:
         """Send this silo's parameters, receive its in-neighbours', and average in place.
@@ -432,10 +491,10 @@ class Mixer:
         t0 = time.monotonic()
         sends = self._send_now(round)
         deadline = t0 + self.timeout_s
-        me = view.name(view.rank)
+        me, names = self._me, self._peer
         due = {j: (box, work) for j, (r, box, work) in self._pending.items() if r == round}
         for j, (_, work) in due.items():
-            wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no message from",
+            wait_for(work, deadline, me=me, peer=names[j], round=round, what="no message from",
                      timeout_s=self.timeout_s)
         # The next receives go up as soon as this round's have arrived (step 1 above), before this silo waits on
         # its own sends; they go into the other buffer of each pair, so the due boxes stay as received.
@@ -449,13 +508,15 @@ class Mixer:
         wall_now = time.monotonic() if self.links.emulate else None
         if self._fold_in_boxes:  # writes only received buffers, so it need not wait for gloo to finish sending
             average, accepted, stamps = self._check_and_fold(round, due, wall_now, stats)
-        for j, work in [*sends.items(), *self._in_flight]:
-            wait_for(work, deadline, me=me, peer=view.name(j), round=round, what="no delivery to",
+        for j, work in [*sends.items(), *self._in_flight] if self._in_flight else sends.items():
+            wait_for(work, deadline, me=me, peer=names[j], round=round, what="no delivery to",
                      timeout_s=self.timeout_s)
-        stats.bytes_sent = sum(self._outbox.get(view.every_out(o), msg).nbytes for o in sends) \
-            + sum(self._outbox[view.every_out(o)].nbytes for o, _ in self._in_flight)
-        self._in_flight = []
-        stats.bytes_received = sum(box.nbytes for box, _ in due.values())
+        out_nbytes = self._out_nbytes
+        stats.bytes_sent = sum(out_nbytes[o] for o in sends)
+        if self._in_flight:
+            stats.bytes_sent += sum(out_nbytes[o] for o, _ in self._in_flight)
+            self._in_flight = []
+        stats.bytes_received = sum(self._in_nbytes[j] for j in due)
 
         if not self._fold_in_boxes:
             accepted, stamps = self._check(round, due, wall_now, stats)
@@ -474,7 +535,8 @@ class Mixer:
             with torch.no_grad():
                 average_into_(msg.payload, own, [(w, self._estimate[j].value if lossy else due[j][0].payload)
                                                  for j, w in accepted.items()])
-        self._send_ahead(round)
+        if self._pipelined_groups:
+            self._send_ahead(round)
         return stats
 
     def _refused(self, j: int, round: int, problem: str, stats: MixStats) -> None:
@@ -517,25 +579,27 @@ class Mixer:
         view = self.view
         accepted: dict[int, float] = {}
         stamps: dict[int, tuple[float, float]] = {}
-        average = ReceivedAverage(self.message, view.self_weight + sum(w for j, w in view.in_weights.items()
-                                                                       if j not in due))
-        with torch.no_grad():
-            for j, weight in view.in_weights.items():
-                if j not in due:
-                    continue
-                box = due[j][0]
-                w = average.step(weight)
-                problem, head = header_problem(box, j, round, virtual_now=self.links.virtual_s, wall_now=wall_now)
-                if problem is None:
-                    problem = payload_problem(head, *average.mix(box, w, header_checksum(head)))
-                if problem is None:
-                    self._bad_streak[j] = 0
-                    accepted[j] = weight
-                    stamps[j] = (head["virtual_s"], head["wall_s"])
-                    average.accept(box)
-                    continue
-                average.keep_own(w)
-                self._refused(j, round, problem, stats)
+        own = view.self_weight
+        if len(due) < len(view.in_weights):
+            own += sum(w for j, w in view.in_weights.items() if j not in due)
+        average = ReceivedAverage(self.message, own)
+        virtual_now = self.links.virtual_s
+        for j, weight in view.in_weights.items():  # plain buffers, no autograd: no need for torch.no_grad
+            if j not in due:
+                continue
+            box = due[j][0]
+            w = average.step(weight)
+            problem, head = header_problem(box, j, round, virtual_now=virtual_now, wall_now=wall_now)
+            if problem is None:
+                problem = payload_problem(head, *average.mix(box, w, header_checksum(head)))
+            if problem is None:
+                self._bad_streak[j] = 0
+                accepted[j] = weight
+                stamps[j] = (head["virtual_s"], head["wall_s"])
+                average.accept(box)
+                continue
+            average.keep_own(w)
+            self._refused(j, round, problem, stats)
         return average, accepted, stamps
 
     # ------------------------------------------------------------ checkpoints

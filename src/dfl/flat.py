@@ -208,7 +208,8 @@ class Sealed:
         """Write the header for the payload as it is now."""
         head = self._header_np  # written in place, field by field in HEADER_FIELDS order: no temporary tensor
         head[0], head[1], head[2], head[3] = round, sender, virtual_s, wall_s
-        head[4] = self.checksum()
+        name = self._checksum_name  # checksum(), without the call: a sender seals every round
+        head[4] = CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
 
     def read_header(self) -> dict[str, float]:
         return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
@@ -236,9 +237,7 @@ SWAP_STORAGE = _swaps_storage()
 #: A FlatMessage's attributes that belong to its buffer, traded by :meth:`FlatMessage.take_storage` when it
 #: re-points the model's parameters.
 _STORAGE = ("buffer", "payload", "params", "tracker", "header", "_payload_np", "_payload_bytes", "_header_np",
-            "_finite_view", "_param_views")
-#: The ones that hold raw addresses (numpy views), which stay with their memory when the storages trade it.
-_RAW_VIEWS = ("_payload_np", "_payload_bytes", "_header_np")
+            "_finite_view", "_param_views", "_storage", "_whole")
 
 
 class FlatMessage(Sealed):
@@ -274,6 +273,10 @@ class FlatMessage(Sealed):
         self._payload_bytes = self._payload_np.data
         self._header_np = self.header.numpy()
         self._finite_view = self.payload
+        # The buffer's storage, kept for take_storage (one Python object fewer to make each round), and whether
+        # the buffer is all of it, as a buffer this class allocates is.
+        self._storage = self.buffer.untyped_storage()
+        self._whole = self.buffer.storage_offset() == 0 and self._storage.nbytes() == self.buffer.numel() * 4
         self._one_pass = self._payload_bytes.nbytes >= KERNEL_MIN_BYTES
         self._init_checks(checksum)
         # The model parameters living in this buffer (flatten_into), their (offset, shape), and views of that
@@ -302,7 +305,7 @@ class FlatMessage(Sealed):
         :meth:`can_mix_received`, else :meth:`verify` and then torch's lerp. ``base`` is only read, so
         it may be a message still being sent.
         """
-        if name == "xxh3" and self.can_mix_received():
+        if name == "xxh3" and MIX_IN_ONE_PASS and self._one_pass and KERNEL is not None:  # can_mix_received()
             value, finite = KERNEL.mix_checked(base._payload_bytes, self._payload_bytes, weight)
             return CHECKSUMS["xxh3"] * KIND_SCALE + (value & 0xFFFFFFFF), finite
         answer = self.verify(name)
@@ -314,11 +317,6 @@ class FlatMessage(Sealed):
         assert (self.num_params, self.copies) == (model_message.num_params, model_message.copies)
         self._param_views = [self.params[at : at + math.prod(shape)].view(shape) for at, shape in model_message._layout]
 
-    def _owns_storage(self) -> bool:
-        """Whether the buffer is its storage, whole (as a buffer this class allocates is)."""
-        storage = self.buffer.untyped_storage()
-        return self.buffer.storage_offset() == 0 and storage.nbytes() == self.nbytes
-
     def take_storage(self, other: FlatMessage) -> None:
         """Trade buffers with ``other`` (made by :meth:`share_layout`): this message's payload becomes what
         ``other`` held, and the model parameters bound to it (:func:`flatten_into`) now live in that memory.
@@ -328,12 +326,12 @@ class FlatMessage(Sealed):
         what ``other`` held and no Python object is re-pointed; otherwise the buffers' tensors trade places and
         a few dozen ``Parameter.data`` assignments re-point the model."""
         assert (self.num_params, self.copies) == (other.num_params, other.copies)
-        if SWAP_STORAGE and self._owns_storage() and other._owns_storage():
-            self.buffer.untyped_storage()._swap_data_ptr_(other.buffer.untyped_storage())
-            for name in _RAW_VIEWS:  # numpy's views point at memory, not at a storage: they go with the memory
-                mine, theirs = getattr(self, name), getattr(other, name)
-                setattr(self, name, theirs)
-                setattr(other, name, mine)
+        if SWAP_STORAGE and self._whole and other._whole:
+            self._storage._swap_data_ptr_(other._storage)
+            # numpy's views hold raw addresses, not a storage: they go with the memory
+            self._payload_np, other._payload_np = other._payload_np, self._payload_np
+            self._payload_bytes, other._payload_bytes = other._payload_bytes, self._payload_bytes
+            self._header_np, other._header_np = other._header_np, self._header_np
             return
         for name in _STORAGE:
             mine, theirs = getattr(self, name), getattr(other, name)

@@ -8,7 +8,9 @@ one torch thread each, links off, no compute between rounds) and, in those same
 processes, times rounds of
 
 * a bare exchange: ``irecv`` from every in-neighbour into a buffer of the
-  message's size, ``isend`` the message to every out-neighbour, wait for all;
+  message's size, ``isend`` the message to every out-neighbour, wait for all
+  (posted as the Mixer posts them, on the process group's own send and recv:
+  :class:`dfl.comm.PointToPoint`, so the reference is as cheap as the Mixer's);
   and the same with the next round's receives posted as soon as this round's
   have arrived, as the Mixer posts them;
 * once per checksum, that pre-posted exchange plus the passes over the data
@@ -56,7 +58,7 @@ import torch.multiprocessing as mp
 
 from dfl import allocator, delay, flat, mixing, overlay, topology
 from dfl.bench.common import report
-from dfl.comm import Mixer, ReceivedAverage
+from dfl.comm import Mixer, PointToPoint, ReceivedAverage
 from dfl.errors import DflError, run_cli
 from dfl.flat import DEFAULT_CHECKSUM, FlatMessage, available_checksums, message_numel, shared_parameters
 from dfl.links import LinkLayer
@@ -108,18 +110,19 @@ class BareExchange:
 
     def __init__(self, view: mixing.OverlayView, buffer: torch.Tensor, *, prepost: bool = False) -> None:
         self.view, self.buffer, self.prepost = view, buffer, prepost
+        self.p2p = PointToPoint()
         self.inbox = [{j: torch.zeros_like(buffer) for j in view.in_weights} for _ in range(2)]  # made once
         self._pending: list[dist.Work] | None = None
         self._round = 0
 
     def _post_receives(self) -> list[dist.Work]:
         box = self.inbox[self._round % 2]
-        return [dist.irecv(box[j], src=j) for j in sorted(box)]
+        return [self.p2p.irecv(box[j], j) for j in sorted(box)]
 
     def run(self, *, last: bool = False) -> None:
         """One round; ``last`` posts no receives for a next one."""
         recvs = self._pending if self._pending is not None else self._post_receives()
-        sends = [dist.isend(self.buffer, dst=j) for j in self.view.out_neighbours]
+        sends = [self.p2p.isend(self.buffer, j) for j in self.view.out_neighbours]
         for work in recvs:
             work.wait()
         self._round += 1
@@ -151,14 +154,14 @@ class PassesExchange(BareExchange):
 
     def _post_receives(self) -> list[dist.Work]:
         box = self.boxes[self._round % 2]  # a box's buffer may have traded places with the model's
-        return [dist.irecv(box[j].buffer, src=j) for j in sorted(box)]
+        return [self.p2p.irecv(box[j].buffer, j) for j in sorted(box)]
 
     def run(self, *, last: bool = False) -> None:
         msg = self.message
         self.buffer = msg.buffer  # the model's buffer: with one-pass mixing it moves between rounds
         msg.seal(round=self._round, sender=self.view.rank, virtual_s=0.0, wall_s=0.0)
         recvs = self._pending if self._pending is not None else self._post_receives()
-        sends = [dist.isend(self.buffer, dst=j) for j in self.view.out_neighbours]
+        sends = [self.p2p.isend(self.buffer, j) for j in self.view.out_neighbours]
         for work in recvs:
             work.wait()
         boxes = self.boxes[self._round % 2]
