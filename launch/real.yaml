@@ -23,6 +23,7 @@ train:
   lr: 0.002
   decay: cosine           # warm up for 5% of the rounds, then cosine down to 0
   warmup: 0.05
+  optimizer_state: reset  # DFL: Adam's moments cleared after every exchange (CLL and SFL have none to clear)
   augment:                # the same in CLL, SFL and DFL
     flip: true            # mirror, angle negated
     brightness: 0.2

@@ -38,10 +38,12 @@ def build_overlay(design: str):
     return g, mixing.consensus_matrix(g)
 
 
-#: (design, local steps, algorithm, norm, augmentation) of each parity case.
-CASES = [("ring", 1, "adam", "batch", False), ("mst", 2, "adam", "batch", False), ("complete", 1, "adam", "batch", False),
+#: (design, local steps, algorithm, norm, augmentation) of each parity case; ``adam_reset`` is Adam with its moments
+#: cleared after every exchange (``train.optimizer_state: reset``).
+CASES = [("ring", 1, "adam", "batch", False), ("mst", 2, "adam", "batch", False),
+         ("complete", 2, "adam_reset", "group", True),
          ("ring", 2, "qgm", "local", True), ("mst", 1, "gt", "batch", False), ("ring", 1, "sgd", "group", True)]
-LR = {"adam": 1e-3, "sgd": 1e-3, "qgm": 1e-3, "gt": 1e-3}
+LR = {"adam": 1e-3, "adam_reset": 1e-3, "sgd": 1e-3, "qgm": 1e-3, "gt": 1e-3}
 
 
 def make_trainer(rank: int, algorithm: str = "adam", norm: str = "batch", aug: bool = False):
@@ -50,7 +52,8 @@ def make_trainer(rank: int, algorithm: str = "adam", norm: str = "batch", aug: b
     msg = flatten_into(model, copies=2 if algorithm == "gt" else 1)
     augment = {"flip": True, "shift": 0.1, "shift_angle": 0.5, "brightness": 0.2} if aug else None
     trainer = LocalTrainer(model, fake_frames(rank), batch_size=8, lr=Schedule(LR[algorithm], 40, 0.1, "cosine"),
-                           seed=SEED * 1000 + rank, algorithm=algorithm, message=msg, augment=augment)
+                           seed=SEED * 1000 + rank, algorithm=algorithm.removesuffix("_reset"), message=msg,
+                           augment=augment, reset_state=algorithm.endswith("_reset"))
     return trainer, msg
 
 
