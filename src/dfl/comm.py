@@ -143,10 +143,6 @@ def _checksum_problem(value: float) -> str | None:
     return None
 
 
-#: Each checksum kind's algorithm: ``checksum_name`` as one lookup.
-_NAME_OF_KIND = {kind: name for name, kind in CHECKSUMS.items()}
-
-
 def header_problem(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
                    wall_now: float | None = None) -> tuple[str | None, dict[str, float]]:
     """Why a received message's header must not be trusted, or None; with the header it read (once).
@@ -161,7 +157,7 @@ def header_problem(msg: FlatMessage, sender: int, round: int, *, virtual_now: fl
             and 0.0 <= v <= MAX_TIME_S and (virtual_now is None or v - virtual_now <= VIRTUAL_AHEAD_S)
             and 0.0 <= w <= MAX_TIME_S and (wall_now is None or w - wall_now <= WALL_AHEAD_S)
             and c.is_integer()  # and of a kind this silo computes, which bounds it to [0, 2**53)
-            and IMPLEMENTATIONS.get(_NAME_OF_KIND.get(int(c) // KIND_SCALE)) is not None):
+            and IMPLEMENTATIONS.get(checksum_name(int(c) // KIND_SCALE)) is not None):
         return None, head
     return field_problem(head, sender, round, virtual_now=virtual_now, wall_now=wall_now), head
 
@@ -188,7 +184,7 @@ def payload_problem(head: dict[str, float], crc: int, finite: bool) -> str | Non
 
 def header_checksum(head: dict[str, float]) -> str:
     """The algorithm a sound header's checksum field names."""
-    return _NAME_OF_KIND[int(head["crc32"]) // KIND_SCALE]
+    return checksum_name(int(head["crc32"]) // KIND_SCALE)
 
 
 def check_message(msg: FlatMessage, sender: int, round: int, *, virtual_now: float | None = None,
@@ -419,7 +415,6 @@ class Mixer:
         self._peer = {j: view.name(j) for j in (*view.in_weights, *view.out_neighbours)}
         self._out_nbytes = {o: self._outbox.get(view.every_out(o), message).nbytes for o in view.out_neighbours}
         self._in_nbytes = {j: pair[0].nbytes for j, pair in self._inbox.items()}
-        self._plain_sends = set(self._groups) <= {1}  # no out-edge is pipelined
         self._pipelined_groups = [every for every in self._groups if every > 1]
 
     def _within(self, round: int) -> bool:
@@ -445,7 +440,7 @@ class Mixer:
     def _send_now(self, round: int) -> dict[int, dist.Work]:
         """This round's messages: every out-edge used every round, and every out-edge in round 0."""
         virtual_s, wall_s = self.links.send_stamp()
-        if self._plain_sends:  # every group, every round
+        if not self._pipelined_groups:  # every group, every round
             now = self._groups
         else:
             now = {every: group for every, group in self._groups.items() if not multigraph.pipelined(every, round)}

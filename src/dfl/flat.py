@@ -133,9 +133,12 @@ def available_checksums() -> list[str]:
     return [name for name in CHECKSUMS if IMPLEMENTATIONS[name] is not None]
 
 
+_NAME_OF_KIND = {kind: name for name, kind in CHECKSUMS.items()}
+
+
 def checksum_name(kind: int) -> str | None:
     """The algorithm of a header's checksum kind, or None for a kind no version of dfl defines."""
-    return next((name for name, k in CHECKSUMS.items() if k == kind), None)
+    return _NAME_OF_KIND.get(kind)
 
 
 def message_numel(num_params: int, copies: int = 1) -> int:
@@ -208,8 +211,7 @@ class Sealed:
         """Write the header for the payload as it is now."""
         head = self._header_np  # written in place, field by field in HEADER_FIELDS order: no temporary tensor
         head[0], head[1], head[2], head[3] = round, sender, virtual_s, wall_s
-        name = self._checksum_name  # checksum(), without the call: a sender seals every round
-        head[4] = CHECKSUMS[name] * KIND_SCALE + IMPLEMENTATIONS[name](self._payload_bytes)
+        head[4] = self.checksum()
 
     def read_header(self) -> dict[str, float]:
         return dict(zip(HEADER_FIELDS, self._header_np.tolist()))
@@ -305,7 +307,7 @@ class FlatMessage(Sealed):
         :meth:`can_mix_received`, else :meth:`verify` and then torch's lerp. ``base`` is only read, so
         it may be a message still being sent.
         """
-        if name == "xxh3" and MIX_IN_ONE_PASS and self._one_pass and KERNEL is not None:  # can_mix_received()
+        if name == "xxh3" and self.can_mix_received():
             value, finite = KERNEL.mix_checked(base._payload_bytes, self._payload_bytes, weight)
             return CHECKSUMS["xxh3"] * KIND_SCALE + (value & 0xFFFFFFFF), finite
         answer = self.verify(name)
